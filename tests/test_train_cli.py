@@ -7,6 +7,7 @@ import torch
 from click.testing import CliRunner
 
 from cgtrack_deploy.training.cli import main
+from cgtrack_deploy.training.synthetic_source import HELD_OUT_SEED
 
 
 @pytest.fixture(autouse=True)
@@ -37,12 +38,13 @@ def test_tiny_run_resume_and_evaluate(tmp_path):
     assert resumed.exit_code == 0, resumed.output
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["epochs_done"] == 2  # already finished: no-op
     report_path = tmp_path / "eval.json"
-    ev = run(["evaluate", "--weights", str(out / "model.pth"), "--clips", "1", "--frames", "4",
+    ev = run(["evaluate", "--weights", str(out / "model.pth"), "--clips", "2", "--frames", "4", "--first", "100",
               "--json", str(report_path)])
     assert ev.exit_code == 0, ev.output
     assert "mean IoU" in ev.output
     report = json.loads(report_path.read_text())
     assert 0.0 <= report["pytorch"]["mean_iou"] <= 1.0 and report["frames_per_clip"] == 4
+    assert report["seeds"] == [HELD_OUT_SEED + 100, HELD_OUT_SEED + 101]  # a validation set apart from 0..
 
 
 @pytest.mark.parametrize("args, message", [

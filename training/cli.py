@@ -149,11 +149,13 @@ def main(ctx, variant, output, got10k, lasot, trackingnet, coco, synthetic, synt
 @click.option("--seed", type=int, default=0, show_default=True, help="init seed for --random")
 @click.option("--clips", type=int, default=20, show_default=True)
 @click.option("--frames", type=int, default=100, show_default=True)
+@click.option("--first", type=click.IntRange(min=0), default=0, show_default=True,
+              help="start at this held-out clip (e.g. 100: a validation set apart from the reported clips 0..)")
 @click.option("--onnx", "onnx_path", type=click.Path(dir_okay=False),
               help="export the model to this ONNX file (unless it exists) and evaluate the ONNX tracker too")
 @click.option("--threads", type=int, default=1, show_default=True)
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the numbers here as JSON")
-def evaluate_command(weights, random_init, variant, seed, clips, frames, onnx_path, threads, json_path):
+def evaluate_command(weights, random_init, variant, seed, clips, frames, first, onnx_path, threads, json_path):
     """Mean IoU and success AUC on held-out synthetic clips (PyTorch and ONNX tracker) and their agreement."""
     import warnings
 
@@ -181,7 +183,7 @@ def evaluate_command(weights, random_init, variant, seed, clips, frames, onnx_pa
             export = export_model(model, onnx_path, fmt="onnx", opset=17)
             click.echo(f"exported {onnx_path}", err=True)
             del export
-        report = evaluate(model, clips, frames, onnx_path, threads)
+        report = evaluate(model, clips, frames, onnx_path, threads, first)
         click.echo(format_report(report))
         if json_path:
             write_json_atomic(json_path, report)

@@ -55,12 +55,13 @@ def agreement(a: List[ClipResult], b: List[ClipResult]) -> Dict[str, float]:
 
 
 def evaluate(model, clips: int = 20, frames: int = 100, onnx_path: Optional[str] = None,
-             threads: int = 1) -> Dict[str, object]:
-    """Evaluate a PyTorch CGTrack (and, given onnx_path, its exported ONNX file) on held-out clips."""
+             threads: int = 1, first: int = 0) -> Dict[str, object]:
+    """Evaluate a PyTorch CGTrack (and, given onnx_path, its exported ONNX file) on held-out clips
+    (seeds HELD_OUT_SEED + first onwards)."""
     from cgtrack_deploy.export.torch_backend import torch_tracker
     from cgtrack_deploy.tracker import Tracker
 
-    data = held_out_clips(clips, frames)
+    data = held_out_clips(clips, frames, first)
     report: Dict[str, object] = {"clips": clips, "frames_per_clip": frames,
                                  "seeds": [data[0][0], data[-1][0]],
                                  "weights": dict(getattr(model, "weights_info", {}) or {})}

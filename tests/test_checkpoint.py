@@ -52,7 +52,8 @@ def test_hit_checkpoint_loads_backbone_and_changes_outputs(tmp_path, name, varia
     random_model = build_cgtrack(variant, quiet=True)
     with pytest.warns(CheckpointKeysWarning) as record:
         model = build_cgtrack(variant, checkpoint=str(path))
-    report = load_checkpoint(build_cgtrack(variant, quiet=True), str(path))
+    with pytest.warns(CheckpointKeysWarning):  # the second load reports the same missing and unused keys
+        report = load_checkpoint(build_cgtrack(variant, quiet=True), str(path))
     assert report.kind == "hit"
     assert not [k for k in report.missing if k.startswith("backbone.")]
     assert {k for k in report.unexpected} == {k for k in net if not k.startswith("backbone.")}

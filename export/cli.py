@@ -75,15 +75,7 @@ def command(variant, fmt, checkpoint, seed, output, opset, no_simplify, opencv, 
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RandomWeightsWarning)
-            try:
-                model = build_cgtrack(v, checkpoint=checkpoint, seed=seed)
-            except CGTrackError:
-                raise
-            except Exception as e:  # a malformed file can make the unpickler fail in many ways
-                if checkpoint is None:
-                    raise
-                raise CGTrackError(f"checkpoint {checkpoint}: not a readable checkpoint "
-                                   f"({type(e).__name__}: {str(e).strip()[:120]})") from None
+            model = build_cgtrack(v, checkpoint=checkpoint, seed=seed)
         if model.weights_info.get("source") == "random-init":
             click.echo(_random_weights_banner(v, seed), err=True)
         report = export_model(model, path, fmt=spec.name, opset=opset, simplify=not no_simplify, layout=layout,

@@ -75,6 +75,10 @@ def read_checkpoint(path: str) -> Tuple[Dict[str, torch.Tensor], dict, str]:
     if not isinstance(obj, dict):
         raise CheckpointError(f"checkpoint {path}: holds a {type(obj).__name__}, expected a dict of tensors")
     if obj.get("format") == FORMAT:
+        for key in ("model", "config"):
+            if key in obj and not isinstance(obj[key], dict):
+                raise CheckpointError(f"checkpoint {path}: entry {key!r} is a {type(obj[key]).__name__}, "
+                                      f"expected a dict")
         return obj.get("model", {}), obj, FORMAT
     if "net" in obj and isinstance(obj["net"], dict):
         return obj["net"], obj, "hit"

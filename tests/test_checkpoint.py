@@ -140,6 +140,15 @@ def test_unreadable_checkpoints(tmp_path, content, match):
         build_cgtrack("t", checkpoint=str(path))
 
 
+@pytest.mark.parametrize("payload,match", [({"config": 5, "model": {}}, "entry 'config' is a int"),
+                                           ({"config": {}, "model": [1]}, "entry 'model' is a list")])
+def test_malformed_own_format_is_a_checkpoint_error(tmp_path, payload, match):
+    path = tmp_path / "malformed.pth"
+    torch.save({"format": "cgtrack-deploy", "format_version": 1, **payload}, path)
+    with pytest.raises(CheckpointError, match=match):
+        build_cgtrack("t", checkpoint=str(path))
+
+
 def test_truncated_checkpoint(tmp_path):
     good = tmp_path / "good.pth"
     save_checkpoint(build_cgtrack("t", quiet=True), str(good))

@@ -29,17 +29,13 @@ def red_clip():
 
 @pytest.fixture(scope="session")
 def random_t_model():
-    """CGTrack-T (PyTorch, eval) with seeded random weights (seed 0) whose head is calibrated
-    (tests/helpers/calibrate.py) so that its outputs vary over real-looking crops instead of saturating."""
-    import warnings
-
+    """CGTrack-T (PyTorch, eval) with seeded random weights (seed 0) whose head is rescaled
+    (models/calibrate.py, calibrate_head_for_tracking) so that its boxes move and resize like a trained
+    tracker's over real-looking crops."""
     from cgtrack_deploy.models import build_cgtrack
-    from helpers.calibrate import calibrate_head
+    from cgtrack_deploy.models.calibrate import calibrate_head_for_tracking
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model = build_cgtrack("t", seed=0)
-    return calibrate_head(model)
+    return calibrate_head_for_tracking(build_cgtrack("t", seed=0, quiet=True))
 
 
 @pytest.fixture(scope="session")
@@ -57,11 +53,12 @@ def exported_t_onnx(tmp_path_factory, random_t_model):
 
 @pytest.fixture(scope="session")
 def sane_t_model():
-    """CGTrack-T, seeded variance-preserving random weights (seed 0) with BatchNorm statistics calibrated on
-    synthetic crops: outputs depend on the input and stay O(1) (tests/helpers/export_models.py). Unfused, eval."""
-    from helpers.export_models import sane_model
+    """CGTrack-T with build_cgtrack's seeded random weights (seed 0; variance-preserving init, open EG gates,
+    BatchNorm statistics calibrated on synthetic crops and white noise): outputs depend on the input and stay
+    O(1). Unfused, eval."""
+    from cgtrack_deploy.models import build_cgtrack
 
-    return sane_model("t", seed=0)
+    return build_cgtrack("t", seed=0, quiet=True)
 
 
 @pytest.fixture(scope="session")

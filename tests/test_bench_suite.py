@@ -93,6 +93,6 @@ def test_given_onnx_reference_rebuilt_from_its_metadata(tmp_path):
 
 @pytest.mark.slow
 def test_given_onnx_with_modified_weights_is_not_compared(exported_t_onnx, tmp_path):
-    path, _ = exported_t_onnx  # its head was rescaled after initialisation (tests/helpers/calibrate.py)
+    path, _ = exported_t_onnx  # its head was rescaled after initialisation (calibrate_head_for_tracking)
     output = run_cli(tmp_path, "--model", str(path), "--backends", "torch,onnx", expect_ok=False)
     assert "cannot be rebuilt" in output and "calibrated_head" in output and "\n" not in output.strip()

@@ -71,7 +71,6 @@ def test_fused_model_has_constant_attention_bias():
 
 
 def test_random_model_outputs_are_sane_and_depend_on_the_input():
-    from cgtrack_deploy.models.calibrate import calibration_inputs
     model = build_cgtrack("t", quiet=True)
     template, search = calibration_inputs(4, seed=5)  # other crops than the calibration's
     with torch.no_grad():

@@ -1,21 +1,10 @@
-"""Models for the exporter tests: seeded random CGTrack weights (numerically sane), and made decisive."""
+"""Models for the exporter tests: build_cgtrack's seeded random CGTrack made decisive."""
 from __future__ import annotations
 
 import torch
 from torch import nn
 
-
-def sane_model(variant: str = "t", seed: int = 0) -> nn.Module:
-    """CGTrack with build_cgtrack's seeded random weights (variance-preserving init, open EG gates, BatchNorm
-    statistics calibrated on synthetic crops and white noise): outputs depend on the input and stay O(1) on
-    both kinds of input. Unfused, eval mode."""
-    import warnings
-
-    from cgtrack_deploy.models import build_cgtrack
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return build_cgtrack(variant, seed=seed)
+from cgtrack_deploy.models import build_cgtrack
 
 
 def _identity_bn(bn: nn.modules.batchnorm._BatchNorm) -> None:
@@ -59,7 +48,7 @@ def decisive_model(seed: int = 0, score_gain: float = 1.0, score_bias: float = 0
     - offset and size: last convs zeroed, biases set, so every cell predicts the same known offset and size.
       Distinct x/y values expose swapped outputs; w * h = 1/16 of the crop keeps the crop side constant.
     """
-    model = sane_model("t", seed)
+    model = build_cgtrack("t", seed=seed, quiet=True)
     branches = model.head.branches
     for block in list(branches["score"])[:-1]:
         _pass_through_eg(block)

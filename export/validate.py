@@ -15,6 +15,7 @@ the argmax to another cell; that says nothing about the export. Policy:
 from __future__ import annotations
 
 import copy
+import functools
 from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional
 
@@ -116,19 +117,10 @@ def float64_copy(model: torch.nn.Module) -> Optional[torch.nn.Module]:
         return None
 
 
-class _Lazy:
-    def __init__(self, make):
-        self._make, self._made, self._value = make, False, None
-
-    def get(self):
-        if not self._made:
-            self._value, self._made = self._make(), True
-        return self._value
-
-
-def noise_floor(ref: Dict[str, np.ndarray], lazy_model64: "_Lazy", sample: Sample) -> Optional[float]:
+def noise_floor(ref: Dict[str, np.ndarray], get_model64: Callable[[], Optional[torch.nn.Module]],
+                sample: Sample) -> Optional[float]:
     """Max abs difference of the float32 reference from the float64 one, over all outputs."""
-    model64 = lazy_model64.get()
+    model64 = get_model64()
     if model64 is None:
         return None
     try:
@@ -225,7 +217,7 @@ def validate(reference: torch.nn.Module, runner: Runner, contract: ModelContract
     if declared_outputs is not None:
         parity.failures += check_names_shapes(declared_outputs, contract)
     names = contract.output_names
-    model64 = _Lazy(lambda: float64_copy(reference))
+    model64 = functools.cache(lambda: float64_copy(reference))  # built only if a check fails
     for sample in samples:
         ref = reference_outputs(reference, sample)
         raw = runner(layout_inputs(sample, contract))

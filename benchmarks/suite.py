@@ -82,27 +82,28 @@ def reference_for_given_model(path: str, variant: str, checkpoint: Optional[str]
     if contract.variant != variant:
         raise MetadataError(f"--model {path}: metadata cgtrack.variant={contract.variant!r}, but --variant {variant}")
     weights = contract.weights or {}
+    given = {"checkpoint": checkpoint, "seed": seed, "zero_fill": None, "contract_weights": weights,
+             "opset": contract.opset, "layout": contract.layout}
     if not needs_torch:  # onnxruntime alone: nothing to compare against
-        return {"checkpoint": checkpoint, "seed": seed, "zero_fill": None, "contract_weights": weights,
-                "opset": contract.opset, "layout": contract.layout}
+        return given
     if weights.get("source") == "random-init":
         if checkpoint is not None:
             raise BenchmarkError(f"--model {path} has random-init weights (seed {weights.get('seed')}) but "
                                  f"--checkpoint {checkpoint} was given: parity would compare different models")
         # the torch workers rebuild from seed (+ zero fill) and refuse if their weights_info differs from this
         fill = weights.get("zero_fill")
-        return {"checkpoint": None, "seed": int(weights.get("seed", seed)),
+        return {**given, "seed": int(weights.get("seed", seed)),
                 "zero_fill": {"seed": fill["seed"], "std": fill["std"]} if fill else None,
-                "expect_weights": weights, "contract_weights": weights, "opset": contract.opset,
-                "layout": contract.layout}
+                "expect_weights": weights}
     if checkpoint is None:
         raise BenchmarkError(f"--model {path} was exported from {weights.get('source')!r}: pass that file as "
                              f"--checkpoint so the PyTorch reference has the same weights")
-    if weights.get("sha256") and weights["sha256"] != file_sha256(checkpoint):
-        raise BenchmarkError(f"--checkpoint {checkpoint} (sha256 {file_sha256(checkpoint)[:12]}) is not the "
-                             f"checkpoint --model {path} was exported from (sha256 {weights['sha256'][:12]})")
-    return {"checkpoint": checkpoint, "seed": seed, "zero_fill": None, "contract_weights": weights,
-            "opset": contract.opset, "layout": contract.layout}
+    if weights.get("sha256"):
+        actual = file_sha256(checkpoint)
+        if actual != weights["sha256"]:
+            raise BenchmarkError(f"--checkpoint {checkpoint} (sha256 {actual[:12]}) is not the checkpoint "
+                                 f"--model {path} was exported from (sha256 {weights['sha256'][:12]})")
+    return given
 
 
 def prepare_models(settings: SuiteSettings, variant: str, tmp: str, log: Callable[[str], None]) -> dict:

@@ -20,8 +20,8 @@ class RandomWeightsWarning(UserWarning):
 def build_cgtrack(variant: str = "t", checkpoint: Optional[str] = None, seed: int = 0, fusion: str = "concat_se",
                   head: str = "eg", eg_ratio: int = 2, quiet: bool = False, calibrate: bool = True) -> CGTrack:
     """A CGTrack in eval mode. With no checkpoint the weights are random but reproducible from `seed`, with
-    BatchNorm statistics and head output scales calibrated on synthetic crops (models/calibrate.py) unless
-    `calibrate` is False (counting parameters needs no calibration)."""
+    BatchNorm statistics calibrated on synthetic crops and white noise (models/calibrate.py) unless `calibrate`
+    is False (counting parameters needs no calibration)."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         model = CGTrack(variant, fusion=fusion, head=head, eg_ratio=eg_ratio)

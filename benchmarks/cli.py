@@ -3,6 +3,7 @@
 A spawned worker process imports this module as its main module, before its thread count is set: it imports
 nothing at module level that starts a thread pool (no numpy, onnxruntime or torch).
 """
+
 from __future__ import annotations
 
 import click
@@ -54,8 +55,9 @@ def _read_notes(path):
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise click.BadParameter(f"{path}: not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start})",
-                                 param_hint="--notes") from None
+        raise click.BadParameter(
+            f"{path}: not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start})", param_hint="--notes"
+        ) from None
 
 
 def write_outputs(report: dict, json_path, markdown_path, notes) -> None:
@@ -65,8 +67,10 @@ def write_outputs(report: dict, json_path, markdown_path, notes) -> None:
     from .report import format_markdown
 
     failed = []
-    for path, write in ((json_path, lambda p: write_json_atomic(p, report)),
-                        (markdown_path, lambda p: write_text_atomic(p, format_markdown(report, notes)))):
+    for path, write in (
+        (json_path, lambda p: write_json_atomic(p, report)),
+        (markdown_path, lambda p: write_text_atomic(p, format_markdown(report, notes))),
+    ):
         if path is None:
             continue
         try:
@@ -89,22 +93,45 @@ def check_outputs(json_path, markdown_path, inputs) -> None:
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
-@click.option("--model", "models", multiple=True, type=click.Path(dir_okay=False),
-              help="An exported ONNX file to benchmark; repeat for its precision siblings (each is labelled by its "
-                   "contract's precision). Without --model the bench exports the variant itself.")
+@click.option(
+    "--model",
+    "models",
+    multiple=True,
+    type=click.Path(dir_okay=False),
+    help="An exported ONNX file to benchmark; repeat for its precision siblings (each is labelled by its "
+    "contract's precision). Without --model the bench exports the variant itself.",
+)
 @click.option("--variant", default=None, help="t, s, b, a comma list, or all [default: t; with --model: the files'].")
-@click.option("--backends", default=DEFAULT_BACKENDS, show_default=True,
-              help="Runtimes to time, registry names (onnx = onnxruntime, torch or eager = pytorch); each runs "
-                   "every file it reads.")
-@click.option("--precision", "precisions", default=None,
-              help="Precisions the bench exports and times side by side, e.g. fp32,int8,fp16 [default: fp32].")
+@click.option(
+    "--backends",
+    default=DEFAULT_BACKENDS,
+    show_default=True,
+    help="Runtimes to time, registry names (onnx = onnxruntime, torch or eager = pytorch); each runs "
+    "every file it reads.",
+)
+@click.option(
+    "--precision",
+    "precisions",
+    default=None,
+    help="Precisions the bench exports and times side by side, e.g. fp32,int8,fp16 [default: fp32].",
+)
 @click.option("--threads", default="2", show_default=True, help="Thread count(s), comma-separated, e.g. 1,2.")
 @click.option("--runs", default=100, show_default=True, type=int, help="Timed runs per backend.")
 @click.option("--warmup", default=10, show_default=True, type=int, help="Untimed warm-up runs per backend.")
-@click.option("--rounds", default=10, show_default=True, type=int,
-              help="Interleave the backends' timed runs in this many rounds (load drift hits all alike).")
-@click.option("--runs-for", "runs_for", multiple=True, metavar="VARIANT=N",
-              help="Fewer (or more) timed runs for one variant, e.g. b=30; stated in the report.")
+@click.option(
+    "--rounds",
+    default=10,
+    show_default=True,
+    type=int,
+    help="Interleave the backends' timed runs in this many rounds (load drift hits all alike).",
+)
+@click.option(
+    "--runs-for",
+    "runs_for",
+    multiple=True,
+    metavar="VARIANT=N",
+    help="Fewer (or more) timed runs for one variant, e.g. b=30; stated in the report.",
+)
 @click.option("--parity-inputs", default=8, show_default=True, type=int, help="Synthetic crops for parity.")
 @click.option("--tracker-frames", default=100, show_default=True, type=int, help="Frames for tracker fps.")
 @click.option("--checkpoint", type=click.Path(dir_okay=False), default=None, help="Weights for the models.")
@@ -112,18 +139,47 @@ def check_outputs(json_path, markdown_path, inputs) -> None:
 @click.option("--gemm-size", default=2048, show_default=True, type=int, help="N of the NxN GEMM-peak matmuls.")
 @click.option("--opset", default=17, show_default=True, type=int, help="ONNX opset of the export.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None, help="Write the JSON here.")
-@click.option("--markdown", "markdown_path", type=click.Path(dir_okay=False), default=None,
-              help="Write the Markdown report here.")
-@click.option("--notes", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="Markdown (UTF-8) appended to the report (closing notes).")
-@click.option("--zero-fill/--no-zero-fill", default=True, show_default=True,
-              help="Without --checkpoint: fill the random model's all-zero tensors (biases, BN means, attention "
-                   "biases) so the exported graph keeps every op a trained model has.")
+@click.option(
+    "--markdown", "markdown_path", type=click.Path(dir_okay=False), default=None, help="Write the Markdown report here."
+)
+@click.option(
+    "--notes",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="Markdown (UTF-8) appended to the report (closing notes).",
+)
+@click.option(
+    "--zero-fill/--no-zero-fill",
+    default=True,
+    show_default=True,
+    help="Without --checkpoint: fill the random model's all-zero tensors (biases, BN means, attention "
+    "biases) so the exported graph keeps every op a trained model has.",
+)
 @click.option("--profile", is_flag=True, help="Also profile onnxruntime per op (where the time goes).")
 @click.option("--quiet", is_flag=True, help="No progress lines.")
-def command(models, variant, backends, precisions, threads, runs, warmup, rounds, runs_for, parity_inputs,
-            tracker_frames, checkpoint, seed, gemm_size, opset, json_path, markdown_path, notes, zero_fill, profile,
-            quiet):
+def command(
+    models,
+    variant,
+    backends,
+    precisions,
+    threads,
+    runs,
+    warmup,
+    rounds,
+    runs_for,
+    parity_inputs,
+    tracker_frames,
+    checkpoint,
+    seed,
+    gemm_size,
+    opset,
+    json_path,
+    markdown_path,
+    notes,
+    zero_fill,
+    profile,
+    quiet,
+):
     """Time PyTorch eager, TorchScript, onnxruntime and OpenVINO (each backend in its own process, interleaved),
     each precision side by side, check parity against eager, measure tracker fps and the fp32 and int8 GEMM
     peaks, describe the CPU, and report against the speed targets."""
@@ -135,25 +191,41 @@ def command(models, variant, backends, precisions, threads, runs, warmup, rounds
     from .suite import SuiteSettings, run_suite
 
     if models and precisions is not None:
-        raise click.BadParameter("chooses what the bench exports; each --model file's contract says its precision",
-                                 param_hint="--precision")
+        raise click.BadParameter(
+            "chooses what the bench exports; each --model file's contract says its precision", param_hint="--precision"
+        )
     variants = None
     if variant is not None:
         variants = list(VARIANTS) if variant.lower() == "all" else _names(variant, list(VARIANTS), "--variant")
     settings = SuiteSettings(
         runtimes=_names(backends, runtime_names(), "--backends", RUNTIME_ALIASES),
-        threads=_int_list(threads, "--threads"), variants=variants, models=list(models),
-        precisions=_names(precisions or "fp32", PRECISIONS, "--precision"), checkpoint=checkpoint, seed=seed,
-        opset=opset, runs=runs, warmup=warmup, rounds=rounds, runs_by_variant=_runs_for(runs_for),
-        parity_inputs=parity_inputs, tracker_frames=tracker_frames, gemm_n=gemm_size, profile=profile,
-        zero_fill=zero_fill)
+        threads=_int_list(threads, "--threads"),
+        variants=variants,
+        models=list(models),
+        precisions=_names(precisions or "fp32", PRECISIONS, "--precision"),
+        checkpoint=checkpoint,
+        seed=seed,
+        opset=opset,
+        runs=runs,
+        warmup=warmup,
+        rounds=rounds,
+        runs_by_variant=_runs_for(runs_for),
+        parity_inputs=parity_inputs,
+        tracker_frames=tracker_frames,
+        gemm_n=gemm_size,
+        profile=profile,
+        zero_fill=zero_fill,
+    )
     settings.check()
     check_outputs(json_path, markdown_path, inputs=[p for p in (*models, checkpoint, notes) if p is not None])
     note_text = _read_notes(notes)
     cores = usable_cpus()
     if max(settings.threads) > cores:
-        click.echo(f"{PROG}: warning: --threads {max(settings.threads)} is more than the {cores} usable cores "
-                   f"(os.sched_getaffinity): those runs share cores", err=True)
+        click.echo(
+            f"{PROG}: warning: --threads {max(settings.threads)} is more than the {cores} usable cores "
+            f"(os.sched_getaffinity): those runs share cores",
+            err=True,
+        )
     log = (lambda msg: None) if quiet else (lambda msg: click.echo(msg, err=True))
     report = run_suite(settings, log=log)
     click.echo(format_text(report))

@@ -3,6 +3,7 @@ that decide fp32, int8 and fp16 speed), the libraries, and the load other proces
 
 Read from /proc, /sys, lscpu and package metadata, without importing numpy, onnxruntime or torch.
 """
+
 from __future__ import annotations
 
 import os
@@ -16,13 +17,22 @@ from typing import Dict, List, Optional
 import cgtrack_deploy
 
 # The features that decide which GEMM / conv kernels MLAS, oneDNN, OpenVINO and OpenBLAS can use.
-X86_FEATURES = ("avx2", "f16c", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "avx512_fp16", "amx_tile",
-                "amx_int8", "amx_bf16")
+X86_FEATURES = (
+    "avx2",
+    "f16c",
+    "avx512f",
+    "avx512_vnni",
+    "avx_vnni",
+    "avx512_bf16",
+    "avx512_fp16",
+    "amx_tile",
+    "amx_int8",
+    "amx_bf16",
+)
 ARM_FEATURES = ("asimd", "asimddp", "i8mm", "fphp", "asimdhp", "sve")
 INT8_DOT_PRODUCT = ("avx512_vnni", "avx_vnni", "amx_int8", "asimddp", "i8mm")  # int8 dot-product instructions
 FP16_ARITHMETIC = ("avx512_fp16", "fphp", "asimdhp")
-LIBRARIES = ("cgtrack-deploy", "numpy", "onnxruntime", "openvino", "torch", "onnx", "onnxsim",
-             "opencv-python-headless")
+LIBRARIES = ("cgtrack-deploy", "numpy", "onnxruntime", "openvino", "torch", "onnx", "onnxsim", "opencv-python-headless")
 CPUFREQ = "/sys/devices/system/cpu/cpu0/cpufreq"
 BOARD_FILES = ("/proc/device-tree/model", "/sys/firmware/devicetree/base/model")
 
@@ -46,16 +56,25 @@ def parse_cpuinfo(text: str) -> dict:
             except ValueError:
                 pass
     kind, names = flags or ("", set())
-    return {"model": model, "isa": "arm" if kind == "features" else "x86" if kind == "flags" else "",
-            "flags": names, "logical_cpus": logical, "mhz": mhz}
+    return {
+        "model": model,
+        "isa": "arm" if kind == "features" else "x86" if kind == "flags" else "",
+        "flags": names,
+        "logical_cpus": logical,
+        "mhz": mhz,
+    }
 
 
 def cpu_features(isa: str, flags) -> dict:
     """The decisive features the CPU has and lacks, and what they mean for int8 and fp16."""
     listed = ARM_FEATURES if isa == "arm" else X86_FEATURES
-    return {"isa": isa, "has": [f for f in listed if f in flags], "lacks": [f for f in listed if f not in flags],
-            "int8_dot_product": [f for f in INT8_DOT_PRODUCT if f in flags],
-            "fp16_arithmetic": [f for f in FP16_ARITHMETIC if f in flags]}
+    return {
+        "isa": isa,
+        "has": [f for f in listed if f in flags],
+        "lacks": [f for f in listed if f not in flags],
+        "int8_dot_product": [f for f in INT8_DOT_PRODUCT if f in flags],
+        "fp16_arithmetic": [f for f in FP16_ARITHMETIC if f in flags],
+    }
 
 
 def lscpu_field(text: str, name: str) -> Optional[str]:
@@ -76,8 +95,9 @@ def _read(path: str) -> Optional[str]:
 
 def _lscpu() -> str:
     try:
-        return subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10,
-                              env={**os.environ, "LC_ALL": "C"}).stdout
+        return subprocess.run(
+            ["lscpu"], capture_output=True, text=True, timeout=10, env={**os.environ, "LC_ALL": "C"}
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return ""
 
@@ -92,18 +112,27 @@ def describe_cpu(cpuinfo_path: str = "/proc/cpuinfo") -> dict:
     lscpu = _lscpu() if not info["model"] or not info["mhz"] else ""
     model = info["model"] or lscpu_field(lscpu, "Model name") or platform.processor() or platform.machine()
     nominal = re.search(r"@\s*([0-9.]+)\s*GHz", model)
-    current = (round(sum(info["mhz"]) / len(info["mhz"]), 1) if info["mhz"]
-               else _khz_to_mhz(_read(os.path.join(CPUFREQ, "scaling_cur_freq"))))
+    current = (
+        round(sum(info["mhz"]) / len(info["mhz"]), 1)
+        if info["mhz"]
+        else _khz_to_mhz(_read(os.path.join(CPUFREQ, "scaling_cur_freq")))
+    )
     max_mhz = _khz_to_mhz(_read(os.path.join(CPUFREQ, "cpuinfo_max_freq")))
     lscpu_max = lscpu_field(lscpu, "CPU max MHz")
     if max_mhz is None and lscpu_max:
         max_mhz = float(lscpu_max)
     isa = info["isa"] or ("arm" if platform.machine().lower().startswith(("arm", "aarch")) else "x86")
-    return {"model": model, "board": next(filter(None, map(_read, BOARD_FILES)), None),
-            "logical_cpus": info["logical_cpus"] or os.cpu_count() or 0,
-            "clock": {"nominal_ghz": float(nominal.group(1)) if nominal else None, "current_mhz": current,
-                      "max_mhz": max_mhz},
-            "features": cpu_features(isa, info["flags"])}
+    return {
+        "model": model,
+        "board": next(filter(None, map(_read, BOARD_FILES)), None),
+        "logical_cpus": info["logical_cpus"] or os.cpu_count() or 0,
+        "clock": {
+            "nominal_ghz": float(nominal.group(1)) if nominal else None,
+            "current_mhz": current,
+            "max_mhz": max_mhz,
+        },
+        "features": cpu_features(isa, info["flags"]),
+    }
 
 
 def library_versions(names=LIBRARIES) -> Dict[str, Optional[str]]:
@@ -132,11 +161,17 @@ def usable_cpus() -> int:
 
 def collect_environment(threads: List[int]) -> dict:
     """Everything the report's environment block states, measured now."""
-    return {"time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cpu": describe_cpu(),
-            "cpus_usable": usable_cpus(), "threads": list(threads), "platform": platform.platform(),
-            "python": platform.python_version(), "versions": library_versions(),
-            "package_dir": os.path.dirname(os.path.abspath(cgtrack_deploy.__file__)),
-            "load_average_start": load_average()}
+    return {
+        "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "cpu": describe_cpu(),
+        "cpus_usable": usable_cpus(),
+        "threads": list(threads),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "versions": library_versions(),
+        "package_dir": os.path.dirname(os.path.abspath(cgtrack_deploy.__file__)),
+        "load_average_start": load_average(),
+    }
 
 
 def cpu_busy_seconds(path: str = "/proc/stat") -> Optional[float]:

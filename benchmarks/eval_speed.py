@@ -8,6 +8,7 @@ start-up dominates them).
 
     python -m cgtrack_deploy.benchmarks.eval_speed [--trackers 1] [--repeat 3] [--plots]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -75,9 +76,11 @@ def main(argv=None) -> None:
             for _ in range(args.repeat):
                 seconds, dataset, scores, table = score_once(root, folders, protocol)
                 times.append(seconds)
-            print(f"protocol {protocol}: {len(dataset)} sequences, {dataset.n_frames} frames, {args.trackers} "
-                  f"tracker(s), {len(UAV123_ATTRIBUTES)} attributes: score in {min(times):.2f} s "
-                  f"(best of {args.repeat}; all: {', '.join(f'{t:.2f}' for t in times)})")
+            print(
+                f"protocol {protocol}: {len(dataset)} sequences, {dataset.n_frames} frames, {args.trackers} "
+                f"tracker(s), {len(UAV123_ATTRIBUTES)} attributes: score in {min(times):.2f} s "
+                f"(best of {args.repeat}; all: {', '.join(f'{t:.2f}' for t in times)})"
+            )
         if args.plots:
             start = time.perf_counter()
             written = report.write_plots(scores, dataset, root / "plots")

@@ -7,6 +7,7 @@ The fp32 peak is the best library's median run (the median because a network's s
 best library so that the network's share is not flattered by a slow BLAS). onnxruntime's graphs are package data
 (cgtrack_deploy/data, symbolic sizes), so no onnx package is needed on a device.
 """
+
 from __future__ import annotations
 
 import time
@@ -21,7 +22,7 @@ GRAPH_FILES = {"fp32": "matmul_fp32.onnx", "int8": "matmul_u8s8.onnx"}
 
 
 def gemm_ops(n: int) -> int:
-    return 2 * n ** 3
+    return 2 * n**3
 
 
 def time_repeated(fn: Callable[[], object], warmup: int, repeats: int) -> List[float]:
@@ -75,18 +76,28 @@ def library_peak(library: str, n: int, threads: int, repeats: int, warmup: int =
     result = {"library": library, "available": True}
     for precision, fn in calls.items():
         times = time_repeated(fn, warmup, repeats)
-        result[precision] = {"best": round(gemm_ops(n) / min(times) / 1e9, 1),
-                             "median": round(gemm_ops(n) / float(np.median(times)) / 1e9, 1)}
+        result[precision] = {
+            "best": round(gemm_ops(n) / min(times) / 1e9, 1),
+            "median": round(gemm_ops(n) / float(np.median(times)) / 1e9, 1),
+        }
     return result
 
 
 def measure_gemm_peak(threads: int, n: int, repeats: int) -> dict:
     """Parent side: each library in its own worker process; fp32 peak = best library's median, int8 peak =
     onnxruntime's MatMulInteger median (GOP/s)."""
-    per_library = {lib: run_once(threads, f"GEMM peak ({lib}, {threads} thread(s))", library_peak, lib, n, threads,
-                                 repeats) for lib in GEMM_LIBRARIES}
+    per_library = {
+        lib: run_once(threads, f"GEMM peak ({lib}, {threads} thread(s))", library_peak, lib, n, threads, repeats)
+        for lib in GEMM_LIBRARIES
+    }
     measured = [lib for lib, r in per_library.items() if r["available"]]
     best = max(measured, key=lambda lib: per_library[lib]["fp32"]["median"])
-    return {"n": n, "threads": threads, "repeats": repeats, "per_library": per_library, "fp32_library": best,
-            "fp32_gflops": per_library[best]["fp32"]["median"],
-            "int8_gops": per_library["onnxruntime"]["int8"]["median"]}
+    return {
+        "n": n,
+        "threads": threads,
+        "repeats": repeats,
+        "per_library": per_library,
+        "fp32_library": best,
+        "fp32_gflops": per_library[best]["fp32"]["median"],
+        "int8_gops": per_library["onnxruntime"]["int8"]["median"],
+    }

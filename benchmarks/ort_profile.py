@@ -7,6 +7,7 @@ overhead, so the wall time per run and the share the kernels cover are given too
 by a second session (SessionOptions.optimized_model_filepath) and its nodes counted by cgtrack_deploy.onnx_file,
 which needs no onnx package.
 """
+
 from __future__ import annotations
 
 import json
@@ -24,8 +25,11 @@ def parse_trace(path: str, last_runs: int) -> dict:
     """Kernel time per op type (us per run) and nodes per op type over the last `last_runs` runs of a trace."""
     with open(path, encoding="utf-8") as f:
         events = json.load(f)
-    model_runs = sorted((ev["ts"], ev["ts"] + ev["dur"]) for ev in events
-                        if ev.get("cat") == "Session" and ev.get("name") == "model_run")[-last_runs:]
+    model_runs = sorted(
+        (ev["ts"], ev["ts"] + ev["dur"])
+        for ev in events
+        if ev.get("cat") == "Session" and ev.get("name") == "model_run"
+    )[-last_runs:]
     if not model_runs:
         raise ValueError(f"{path}: profiler trace has no model_run events")
     start, runs = model_runs[0][0], len(model_runs)
@@ -38,11 +42,17 @@ def parse_trace(path: str, last_runs: int) -> dict:
         by_op[op] += ev["dur"]
         calls[op] += 1
     total = sum(by_op.values())
-    ops = [{"op": op, "us_per_run": round(us / runs, 1), "share": round(us / total, 4), "nodes": calls[op] // runs}
-           for op, us in sorted(by_op.items(), key=lambda kv: -kv[1])]
+    ops = [
+        {"op": op, "us_per_run": round(us / runs, 1), "share": round(us / total, 4), "nodes": calls[op] // runs}
+        for op, us in sorted(by_op.items(), key=lambda kv: -kv[1])
+    ]
     run_ms = [(end - begin) / 1e3 for begin, end in model_runs]
-    return {"runs": runs, "kernel_us_per_run": round(total / runs, 1),
-            "run_p50_ms": round(float(np.median(run_ms)), 3), "ops": ops}
+    return {
+        "runs": runs,
+        "kernel_us_per_run": round(total / runs, 1),
+        "run_p50_ms": round(float(np.median(run_ms)), 3),
+        "ops": ops,
+    }
 
 
 def profile_onnx(path: str, threads: int, crops: dict, runs: int, warmup: int) -> dict:
@@ -64,6 +74,10 @@ def profile_onnx(path: str, threads: int, crops: dict, runs: int, warmup: int) -
             session.run(None, feeds)
         result = parse_trace(session.end_profiling(), runs)
     # kernel time / run time: what is left is the executor's own overhead (scheduling, allocation, copies)
-    result.update(threads=threads, file_nodes=sum(op_counts(path).values()), optimized_nodes=optimized_nodes,
-                  kernel_share_of_run=round(result["kernel_us_per_run"] / 1e3 / result["run_p50_ms"], 3))
+    result.update(
+        threads=threads,
+        file_nodes=sum(op_counts(path).values()),
+        optimized_nodes=optimized_nodes,
+        kernel_share_of_run=round(result["kernel_us_per_run"] / 1e3 / result["run_p50_ms"], 3),
+    )
     return result

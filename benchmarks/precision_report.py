@@ -6,11 +6,12 @@
 Accuracy: each file's tracker on the held-out synthetic clips (training.evaluate.held_out_clips, seeds 1,000,000
 up; 20 x 100 frames by default): success AUC and mean IoU against the ground truth, and box IoU against the fp32
 file's tracker as the export's gate measures it (export/precision_gate.py): from the fp32 tracker's box each
-frame (same crops), and free-running (each tracker following its own boxes). Timing: network p50 of every file at 1 and 2
-threads, interleaved in one run (call i of every file, then call i + 1), so other load falls on all alike; it needs
-a quiet machine to mean anything absolute. Each part is written into results/precision.json and the Markdown
+frame (same crops), and free-running (each tracker following its own boxes). Timing: network p50 of every file at
+1 and 2 threads, interleaved in one run (call i of every file, then call i + 1), so other load falls on all alike; it
+needs a quiet machine to mean anything absolute. Each part is written into results/precision.json and the Markdown
 is rebuilt from it, so accuracy and timing can be measured at different times.
 """
+
 from __future__ import annotations
 
 import json
@@ -36,8 +37,9 @@ def accuracy(files: Dict[str, str], clips: int, frames: int) -> Dict:
     from cgtrack_deploy.training.evaluate import held_out_clips
 
     if "fp32" not in files:
-        raise click.BadParameter("give the fp32 file too (--model fp32=FILE): the others are compared with it",
-                                 param_hint="--model")
+        raise click.BadParameter(
+            "give the fp32 file too (--model fp32=FILE): the others are compared with it", param_hint="--model"
+        )
     data = held_out_clips(clips, frames)
     trackers = {label: Tracker.from_file(path, threads=2) for label, path in files.items()}
     runs = {label: track_clips(tracker, data) for label, tracker in trackers.items()}
@@ -48,9 +50,13 @@ def accuracy(files: Dict[str, str], clips: int, frames: int) -> Dict:
         gt = np.concatenate([r.gt for r in run])
         followed = follow_clips(trackers[label].network, data, runs["fp32"])
         same = iou(np.concatenate([r.boxes for r in followed]), ref)
-        out["rows"][label] = {"success_auc": success_auc_points(run), "mean_iou_gt": float(iou(boxes, gt).mean()),
-                              "iou_vs_fp32_mean": float(same.mean()), "iou_vs_fp32_p5": float(np.percentile(same, 5)),
-                              "free_running_iou_vs_fp32": float(iou(boxes, ref).mean())}
+        out["rows"][label] = {
+            "success_auc": success_auc_points(run),
+            "mean_iou_gt": float(iou(boxes, gt).mean()),
+            "iou_vs_fp32_mean": float(same.mean()),
+            "iou_vs_fp32_p5": float(np.percentile(same, 5)),
+            "free_running_iou_vs_fp32": float(iou(boxes, ref).mean()),
+        }
     return out
 
 
@@ -74,44 +80,64 @@ def markdown(data: Dict) -> str:
     files, acc, tim = data["files"], data.get("accuracy"), data.get("timing")
     cpu = data["cpu"]
     feats = cpu["features"]
-    lines = ["# fp32 vs int8 vs fp16 (onnxruntime, CPU)", "",
-             f"Made by `{data['command']}` on {data['date']}.", "",
-             f"CPU: {cpu['model']}, {cpu['logical_cpus']} logical CPUs; has {', '.join(feats['has']) or '-'}; lacks "
-             f"{', '.join(feats['lacks']) or '-'}. int8 dot-product instructions: "
-             f"{', '.join(feats['int8_dot_product']) or 'none'}; fp16 arithmetic: "
-             f"{', '.join(feats['fp16_arithmetic']) or 'none'}.", ""]
-    head = ("| file | size MB | p50 1 thr ms | p50 2 thr ms | speed-up 1 / 2 thr | success AUC | mean IoU vs GT | "
-            "box IoU vs fp32, same state: mean / p5 | free-running box IoU vs fp32 |")
+    lines = [
+        "# fp32 vs int8 vs fp16 (onnxruntime, CPU)",
+        "",
+        f"Made by `{data['command']}` on {data['date']}.",
+        "",
+        f"CPU: {cpu['model']}, {cpu['logical_cpus']} logical CPUs; has {', '.join(feats['has']) or '-'}; lacks "
+        f"{', '.join(feats['lacks']) or '-'}. int8 dot-product instructions: "
+        f"{', '.join(feats['int8_dot_product']) or 'none'}; fp16 arithmetic: "
+        f"{', '.join(feats['fp16_arithmetic']) or 'none'}.",
+        "",
+    ]
+    head = (
+        "| file | size MB | p50 1 thr ms | p50 2 thr ms | speed-up 1 / 2 thr | success AUC | mean IoU vs GT | "
+        "box IoU vs fp32, same state: mean / p5 | free-running box IoU vs fp32 |"
+    )
     lines += [head, "|---|---|---|---|---|---|---|---|---|"]
     for label, info in files.items():
         p50 = [tim["p50_ms"][t].get(label) if tim else None for t in ("1", "2")]
         base = [tim["p50_ms"][t].get("fp32") if tim else None for t in ("1", "2")]
         speed = " / ".join(f"{b / p:.2f}x" if p and b else "-" for p, b in zip(p50, base))
         row = acc["rows"].get(label, {}) if acc else {}
-        between = (f"{row['iou_vs_fp32_mean']:.3f} / {row['iou_vs_fp32_p5']:.3f} | "
-                   f"{row['free_running_iou_vs_fp32']:.3f}" if row else "- | -")
-        lines.append(f"| {label} (`{Path(info['path']).name}`) | {info['bytes'] / 1e6:.1f} | "
-                     + " | ".join(f"{p:.1f}" if p else "not timed" for p in p50)
-                     + f" | {speed} | " + (f"{row['success_auc']:.1f}" if row else "-") + " | "
-                     + (f"{row['mean_iou_gt']:.3f}" if row else "-") + f" | {between} |")
+        between = (
+            f"{row['iou_vs_fp32_mean']:.3f} / {row['iou_vs_fp32_p5']:.3f} | {row['free_running_iou_vs_fp32']:.3f}"
+            if row
+            else "- | -"
+        )
+        lines.append(
+            f"| {label} (`{Path(info['path']).name}`) | {info['bytes'] / 1e6:.1f} | "
+            + " | ".join(f"{p:.1f}" if p else "not timed" for p in p50)
+            + f" | {speed} | "
+            + (f"{row['success_auc']:.1f}" if row else "-")
+            + " | "
+            + (f"{row['mean_iou_gt']:.3f}" if row else "-")
+            + f" | {between} |"
+        )
     lines.append("")
     if acc:
-        lines.append(f"Accuracy: {acc['clips']} held-out synthetic clips x {acc['frames_per_clip']} frames (seeds "
-                     f"{acc['seeds'][0]}..{acc['seeds'][1]}), each file's own tracker; success AUC in points (0..100). "
-                     f"Same state: the file's tracker started every frame from the fp32 tracker's box, as the export's "
-                     f"gate measures it; free-running: each tracker follows its own boxes, where any difference, "
-                     f"however small, ends in different but equally good paths (docs/precision.md, The gate).")
+        lines.append(
+            f"Accuracy: {acc['clips']} held-out synthetic clips x {acc['frames_per_clip']} frames (seeds "
+            f"{acc['seeds'][0]}..{acc['seeds'][1]}), each file's own tracker; success AUC in points (0..100). "
+            f"Same state: the file's tracker started every frame from the fp32 tracker's box, as the export's "
+            f"gate measures it; free-running: each tracker follows its own boxes, where any difference, "
+            f"however small, ends in different but equally good paths (docs/precision.md, The gate)."
+        )
     if tim:
-        lines.append(f"Timing: network call p50 over {tim['rounds']} interleaved rounds per thread count; load "
-                     f"average {tim['load_average_before']} before, {tim['load_average_after']} after.")
+        lines.append(
+            f"Timing: network call p50 over {tim['rounds']} interleaved rounds per thread count; load "
+            f"average {tim['load_average_before']} before, {tim['load_average_after']} after."
+        )
     else:
-        lines.append("Timing: not measured yet (needs a quiet machine): run the command above without "
-                     "--skip-timing.")
+        lines.append("Timing: not measured yet (needs a quiet machine): run the command above without --skip-timing.")
     for label, info in files.items():
         details = info.get("precision_details") or {}
         if label == "int8" and details.get("fp32_nodes") is not None:
-            lines.append(f"int8 file: {len(details['fp32_nodes'])} node(s) kept in fp32 by the export's gate; "
-                         f"calibration {details.get('calibration')}.")
+            lines.append(
+                f"int8 file: {len(details['fp32_nodes'])} node(s) kept in fp32 by the export's gate; "
+                f"calibration {details.get('calibration')}."
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -119,8 +145,13 @@ def file_info(path: str) -> Dict:
     from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
 
     contract = read_onnx_contract(path)
-    return {"path": str(path), "bytes": os.path.getsize(path), "precision": contract.precision,
-            "weights": contract.weights, "precision_details": contract.precision_details}
+    return {
+        "path": str(path),
+        "bytes": os.path.getsize(path),
+        "precision": contract.precision,
+        "weights": contract.weights,
+        "precision_details": contract.precision_details,
+    }
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
@@ -143,11 +174,17 @@ def command(models, clips, frames, rounds, skip_timing, skip_accuracy, output):
         files[label] = path
     json_path = Path(output).with_suffix(".json")
     data = json.loads(json_path.read_text()) if json_path.is_file() else {}
-    command = ("python -m cgtrack_deploy.benchmarks.precision_report "
-               + " ".join(f"--model {label}={path}" for label, path in files.items())
-               + f" --clips {clips} --frames {frames} --rounds {rounds}")
-    data.update(files={label: file_info(path) for label, path in files.items()}, cpu=describe_cpu(),
-                date=time.strftime("%Y-%m-%d"), command=command)
+    command = (
+        "python -m cgtrack_deploy.benchmarks.precision_report "
+        + " ".join(f"--model {label}={path}" for label, path in files.items())
+        + f" --clips {clips} --frames {frames} --rounds {rounds}"
+    )
+    data.update(
+        files={label: file_info(path) for label, path in files.items()},
+        cpu=describe_cpu(),
+        date=time.strftime("%Y-%m-%d"),
+        command=command,
+    )
     if not skip_accuracy:
         data["accuracy"] = accuracy(files, clips, frames)
     if not skip_timing:

@@ -6,6 +6,7 @@ onnxruntime, OpenVINO or torch: their OpenMP / OpenBLAS pools read these variabl
 why this module and the CLI module (which a spawned process imports as its main module) import none of them.
 Spawned processes inherit the parent's sys.path, so they import the same installed package from any directory.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -37,8 +38,10 @@ def _start_worker(threads: int) -> None:
 def _call(fn: Callable, args: tuple):
     """Worker side of every call: fn(*args); a failure comes back as a one-line BenchmarkError."""
     if _loaded_before_init:
-        raise BenchmarkError(f"{', '.join(_loaded_before_init)} was imported before the worker process set its "
-                             f"thread count, so its thread pool has the wrong size")
+        raise BenchmarkError(
+            f"{', '.join(_loaded_before_init)} was imported before the worker process set its "
+            f"thread count, so its thread pool has the wrong size"
+        )
     try:
         return fn(*args)
     except Exception as e:
@@ -83,8 +86,9 @@ class Worker:
 @contextlib.contextmanager
 def worker(threads: int, label: str) -> Iterator[Worker]:
     """A worker process with `threads` threads; it is ended when the block exits, at once on an error."""
-    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_start_worker, initargs=(threads,))
+    pool = ProcessPoolExecutor(
+        max_workers=1, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker, initargs=(threads,)
+    )
     try:
         yield Worker(pool, label)
     except BaseException:

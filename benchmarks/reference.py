@@ -10,6 +10,7 @@ trained model would. Filling those tensors with small seeded values gives a grap
 structure, so the timings are the ones a user with real weights gets. Outputs still mean nothing; the report
 says which weights were used.
 """
+
 from __future__ import annotations
 
 import json
@@ -46,8 +47,9 @@ def build_reference_model(weights: dict):
     {"seed", "std"}; std defaults to FILL_STD). Quiet: the report states the weights."""
     from cgtrack_deploy.models import build_cgtrack
 
-    model = build_cgtrack(weights["variant"], checkpoint=weights.get("checkpoint"), seed=int(weights.get("seed", 0)),
-                          quiet=True)
+    model = build_cgtrack(
+        weights["variant"], checkpoint=weights.get("checkpoint"), seed=int(weights.get("seed", 0)), quiet=True
+    )
     fill = weights.get("zero_fill")
     if fill:
         fill_zero_tensors(model, seed=int(fill["seed"]), std=float(fill.get("std", FILL_STD)))
@@ -83,5 +85,9 @@ def export_files(weights: dict, out_dir: str, precisions: List[str], torchscript
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch.jit's deprecation warnings
             export_model(model, torchscript_file, fmt="torchscript", validate=False, force=True)
-    return {"onnx": onnx_files, "torchscript": torchscript_file, "macs": int(count_macs(model)),
-            "weights": json.loads(json.dumps(model.weights_info))}
+    return {
+        "onnx": onnx_files,
+        "torchscript": torchscript_file,
+        "macs": int(count_macs(model)),
+        "weights": json.loads(json.dumps(model.weights_info)),
+    }

@@ -5,6 +5,7 @@ tracker fps on each ONNX file under each runtime, and onnxruntime's profile if a
 
 This process imports neither torch nor onnx: whatever needs them runs in a worker.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -13,7 +14,7 @@ import os
 import tempfile
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 from cgtrack_deploy.errors import BenchmarkError, MetadataError
 from cgtrack_deploy.metadata import PRECISIONS, file_sha256
@@ -66,8 +67,9 @@ class SuiteSettings:
         if not self.threads or any(n < 1 for n in self.threads):
             raise BenchmarkError(f"--threads={','.join(map(str, self.threads))}: thread counts must be >= 1")
         if self.gemm_n < MIN_GEMM_N:
-            raise BenchmarkError(f"--gemm-size={self.gemm_n}: below {MIN_GEMM_N} a matmul is too short to measure "
-                                 f"a GEMM peak")
+            raise BenchmarkError(
+                f"--gemm-size={self.gemm_n}: below {MIN_GEMM_N} a matmul is too short to measure a GEMM peak"
+            )
         for name in self.runtimes:
             get_runtime(name)
         bad = [p for p in self.precisions if p not in PRECISIONS]
@@ -88,20 +90,33 @@ def reference_file(settings: SuiteSettings, contract, path: str) -> ModelFile:
     weights = contract.weights
     if weights.get("source") == "random-init":
         if settings.checkpoint is not None:
-            raise BenchmarkError(f"{path} has random-init weights (seed {weights.get('seed')}) but --checkpoint "
-                                 f"{settings.checkpoint} was given: parity would compare different models")
+            raise BenchmarkError(
+                f"{path} has random-init weights (seed {weights.get('seed')}) but --checkpoint "
+                f"{settings.checkpoint} was given: parity would compare different models"
+            )
         fill = weights.get("zero_fill")
-        return ModelFile("checkpoint", None, "fp32", weights={
-            "variant": contract.variant, "seed": int(weights.get("seed", 0)),
-            "zero_fill": {"seed": fill["seed"], "std": fill["std"]} if fill else None})
+        return ModelFile(
+            "checkpoint",
+            None,
+            "fp32",
+            weights={
+                "variant": contract.variant,
+                "seed": int(weights.get("seed", 0)),
+                "zero_fill": {"seed": fill["seed"], "std": fill["std"]} if fill else None,
+            },
+        )
     if settings.checkpoint is None:
-        raise BenchmarkError(f"{path} was exported from {weights.get('source')!r}: pass that file as --checkpoint "
-                             f"so the PyTorch reference has the same weights")
+        raise BenchmarkError(
+            f"{path} was exported from {weights.get('source')!r}: pass that file as --checkpoint "
+            f"so the PyTorch reference has the same weights"
+        )
     if weights.get("sha256"):
         actual = file_sha256(settings.checkpoint)
         if actual != weights["sha256"]:
-            raise BenchmarkError(f"--checkpoint {settings.checkpoint} (sha256 {actual[:12]}) is not the checkpoint "
-                                 f"{path} was exported from (sha256 {weights['sha256'][:12]})")
+            raise BenchmarkError(
+                f"--checkpoint {settings.checkpoint} (sha256 {actual[:12]}) is not the checkpoint "
+                f"{path} was exported from (sha256 {weights['sha256'][:12]})"
+            )
     return ModelFile("checkpoint", os.path.abspath(settings.checkpoint), "fp32", options={"variant": contract.variant})
 
 
@@ -109,58 +124,98 @@ def macs_from_table(variant: str) -> dict:
     from cgtrack_deploy.paper import MODEL_COUNTS
 
     gmacs = MODEL_COUNTS[(variant, "concat_se", "eg", 2)]["flop_counter_gmacs"]
-    return {"macs": int(round(gmacs * 1e9)), "source": f"paper.MODEL_COUNTS (FlopCounterMode of the default "
-                                                      f"CGTrack-{variant.upper()})"}
+    return {
+        "macs": int(round(gmacs * 1e9)),
+        "source": f"paper.MODEL_COUNTS (FlopCounterMode of the default CGTrack-{variant.upper()})",
+    }
 
 
 def export_models(settings: SuiteSettings, variant: str, tmp: str, log: Log) -> dict:
     torchscript = " and TorchScript" if "torchscript" in settings.runtimes else ""
-    log(f"[{variant}] exporting {', '.join(settings.precisions)} ONNX{torchscript} with export_model (opset "
-        f"{settings.opset})")
+    log(
+        f"[{variant}] exporting {', '.join(settings.precisions)} ONNX{torchscript} with export_model (opset "
+        f"{settings.opset})"
+    )
     out_dir = os.path.join(tmp, variant)
     os.makedirs(out_dir, exist_ok=True)
-    weights = {"variant": variant, "checkpoint": settings.checkpoint, "seed": settings.seed,
-               "zero_fill": {"seed": settings.seed} if settings.zero_fill and settings.checkpoint is None else None}
-    return run_once(max(settings.threads), f"export of CGTrack-{variant.upper()}", export_files, weights, out_dir,
-                    settings.precisions, "torchscript" in settings.runtimes, settings.opset)
+    weights = {
+        "variant": variant,
+        "checkpoint": settings.checkpoint,
+        "seed": settings.seed,
+        "zero_fill": {"seed": settings.seed} if settings.zero_fill and settings.checkpoint is None else None,
+    }
+    return run_once(
+        max(settings.threads),
+        f"export of CGTrack-{variant.upper()}",
+        export_files,
+        weights,
+        out_dir,
+        settings.precisions,
+        "torchscript" in settings.runtimes,
+        settings.opset,
+    )
 
 
 def prepare_models(settings: SuiteSettings, variant: Optional[str], tmp: str, log: Log) -> dict:
     """The files of one variant (exported here, or with variant None the given ones), their contracts checked
     against each other, and the reference to compare with."""
     exported = None if variant is None else export_models(settings, variant, tmp, log)
-    paths = ([os.path.abspath(p) for p in settings.models] if exported is None
-             else [exported["onnx"][p] for p in settings.precisions])
+    paths = (
+        [os.path.abspath(p) for p in settings.models]
+        if exported is None
+        else [exported["onnx"][p] for p in settings.precisions]
+    )
     contracts = [read_onnx_contract(p) for p in paths]
     first = contracts[0]
     for path, contract in zip(paths, contracts):
-        if settings.variants and contract.variant != settings.variants[0]:
-            raise MetadataError(f"--model {path}: metadata cgtrack.variant={contract.variant!r}, but --variant "
-                                f"{settings.variants[0]}")
+        if exported is None and settings.variants and contract.variant != settings.variants[0]:
+            raise MetadataError(
+                f"--model {path}: metadata cgtrack.variant={contract.variant!r}, but --variant {settings.variants[0]}"
+            )
         if contract.variant != first.variant:
-            raise BenchmarkError(f"--model {paths[0]} is CGTrack-{first.variant.upper()} and {path} is CGTrack-"
-                                 f"{contract.variant.upper()}: give files of one variant")
+            raise BenchmarkError(
+                f"--model {paths[0]} is CGTrack-{first.variant.upper()} and {path} is CGTrack-"
+                f"{contract.variant.upper()}: give files of one variant"
+            )
         if contract.weights != first.weights and REFERENCE_RUNTIME in settings.runtimes:
-            raise BenchmarkError(f"--model {paths[0]} and {path} say different weights ({first.weights} vs "
-                                 f"{contract.weights}): parity against one PyTorch reference would mean nothing")
+            raise BenchmarkError(
+                f"--model {paths[0]} and {path} say different weights ({first.weights} vs "
+                f"{contract.weights}): parity against one PyTorch reference would mean nothing"
+            )
     by_precision: Dict[str, str] = {}
     for path, contract in zip(paths, contracts):
         if contract.precision in by_precision:
-            raise BenchmarkError(f"--model {by_precision[contract.precision]} and {path} are both "
-                                 f"{contract.precision}: give one file per precision")
+            raise BenchmarkError(
+                f"--model {by_precision[contract.precision]} and {path} are both "
+                f"{contract.precision}: give one file per precision"
+            )
         by_precision[contract.precision] = path
     files = [ModelFile("onnx", p, c.precision) for p, c in zip(paths, contracts)]
     if exported is not None and exported["torchscript"]:
         files.append(ModelFile("torchscript", exported["torchscript"], "fp32"))
     if REFERENCE_RUNTIME in settings.runtimes:
         files.append(reference_file(settings, first, paths[0]))
-    macs = macs_from_table(first.variant) if exported is None else {
-        "macs": exported["macs"], "source": "count_macs (FlopCounterMode) on the exported model"}
-    summary = {"source": "given" if exported is None else "export_model", "weights": first.weights, "macs": macs,
-               "files": [{"path": p if exported is None else f"temporary export ({os.path.basename(p)})",
-                          "precision": c.precision, "bytes": os.path.getsize(p), "opset": c.opset,
-                          "layout": c.layout, "precision_details": c.precision_details}
-                         for p, c in zip(paths, contracts)]}
+    macs = (
+        macs_from_table(first.variant)
+        if exported is None
+        else {"macs": exported["macs"], "source": "count_macs (FlopCounterMode) on the exported model"}
+    )
+    summary = {
+        "source": "given" if exported is None else "export_model",
+        "weights": first.weights,
+        "macs": macs,
+        "files": [
+            {
+                "path": p if exported is None else f"temporary export ({os.path.basename(p)})",
+                "precision": c.precision,
+                "bytes": os.path.getsize(p),
+                "opset": c.opset,
+                "layout": c.layout,
+                "precision_details": c.precision_details,
+            }
+            for p, c in zip(paths, contracts)
+        ],
+    }
     return {"variant": first.variant, "contract": first, "files": files, "summary": summary}
 
 
@@ -172,8 +227,9 @@ def backends_for(runtimes: List[str], files: List[ModelFile], given: bool) -> Li
         readable = [f for f in files if f.kind in runtime.reads]
         if not readable:
             hint = "; the bench writes one when it exports the model itself (no --model)" if given else ""
-            raise BenchmarkError(f"--backends {name}: it reads {', '.join(runtime.reads)} files and this run has "
-                                 f"none{hint}")
+            raise BenchmarkError(
+                f"--backends {name}: it reads {', '.join(runtime.reads)} files and this run has none{hint}"
+            )
         backends += [Backend(runtime.name, f) for f in readable]
     return backends
 
@@ -189,38 +245,59 @@ def check_reference_weights(backends: List[Backend], opened: Dict[str, dict], co
     after initialisation, which the metadata cannot reproduce)."""
     for backend in backends:
         if backend.file.weights is not None and _plain(opened[backend.label]["weights"]) != _plain(contract.weights):
-            raise BenchmarkError(f"the PyTorch reference rebuilt from the file's metadata has weights "
-                                 f"{opened[backend.label]['weights']}, but the file says {contract.weights}: it was "
-                                 f"changed after initialisation, so the reference cannot be rebuilt (leave pytorch "
-                                 f"out of --backends)")
+            raise BenchmarkError(
+                f"the PyTorch reference rebuilt from the file's metadata has weights "
+                f"{opened[backend.label]['weights']}, but the file says {contract.weights}: it was "
+                f"changed after initialisation, so the reference cannot be rebuilt (leave pytorch "
+                f"out of --backends)"
+            )
 
 
-def time_interleaved(settings: SuiteSettings, backends: List[Backend], contract, threads: int, runs: int, crops,
-                     log: Log) -> Dict[str, dict]:
+def time_interleaved(
+    settings: SuiteSettings, backends: List[Backend], contract, threads: int, runs: int, crops, log: Log
+) -> Tuple[Dict[str, dict], Dict[str, str]]:
     """Every backend in its own worker process, timed in rounds (A's batch, then B's, ...) so that load from other
     processes on a shared machine falls on all alike. A backend's first batch follows its full warm-up, later ones
-    REWARM_CALLS untimed calls (its caches went cold while the others ran)."""
+    REWARM_CALLS untimed calls (its caches went cold while the others ran).
+
+    Returns the timed backends' results and, by label, why a backend was refused (its file's self-test fails
+    under that runtime)."""
     with contextlib.ExitStack() as stack:
-        workers, results = {}, {}
+        workers, results, refused = {}, {}, {}
         for backend in backends:
             log(f"[{contract.variant} @{threads}t] loading {backend.label}")
             w = stack.enter_context(worker(threads, f"{backend.label} ({threads} thread(s))"))
+            opened = w.call(open_backend, backend, threads, crops)
+            if "refused" in opened:
+                log(f"[{contract.variant} @{threads}t] {backend.label} not timed: {opened['refused']}")
+                refused[backend.label] = opened["refused"]
+                continue
             workers[backend.label] = w
-            results[backend.label] = {"runtime": backend.runtime, "precision": backend.file.precision,
-                                      "file": backend.file.path, **w.call(open_backend, backend, threads, crops)}
+            results[backend.label] = {
+                "runtime": backend.runtime,
+                "precision": backend.file.precision,
+                "file": backend.file.path,
+                **opened,
+            }
         check_reference_weights(backends, results, contract)
         sizes = round_sizes(runs, settings.rounds)
-        log(f"[{contract.variant} @{threads}t] {settings.warmup} warm-up + {runs} timed runs each, in {len(sizes)} "
-            f"interleaved rounds")
+        log(
+            f"[{contract.variant} @{threads}t] {settings.warmup} warm-up + {runs} timed runs each, in {len(sizes)} "
+            f"interleaved rounds"
+        )
         times: Dict[str, List[float]] = {label: [] for label in workers}
         for i, size in enumerate(sizes):
             for label, w in workers.items():
-                times[label] += w.call(time_batch, settings.warmup if i == 0 else min(REWARM_CALLS, settings.warmup),
-                                       size)
+                times[label] += w.call(
+                    time_batch, settings.warmup if i == 0 else min(REWARM_CALLS, settings.warmup), size
+                )
         for label, w in workers.items():
-            results[label].update(latency=summarize(times[label]), times_ms=[round(t * 1e3, 3) for t in times[label]],
-                                  peak_rss_mb=w.call(peak_rss_mb))
-    return results
+            results[label].update(
+                latency=summarize(times[label]),
+                times_ms=[round(t * 1e3, 3) for t in times[label]],
+                peak_rss_mb=w.call(peak_rss_mb),
+            )
+    return results, refused
 
 
 def derive(results: Dict[str, dict], macs: int, gemm: dict) -> None:
@@ -239,12 +316,18 @@ def derive(results: Dict[str, dict], macs: int, gemm: dict) -> None:
             res["speed_vs_fp32"] = round(fp32["latency"]["p50_ms"] / p50, 3)
 
 
-def measure_threads(settings: SuiteSettings, models: dict, backends: List[Backend], threads: int, crops,
-                    log: Log) -> dict:
+def measure_threads(
+    settings: SuiteSettings, models: dict, backends: List[Backend], threads: int, crops, log: Log
+) -> dict:
     contract = models["contract"]
     variant = contract.variant
     runs = settings.runs_by_variant.get(variant, settings.runs)
-    results = time_interleaved(settings, backends, contract, threads, runs, crops, log)
+    results, refused = time_interleaved(settings, backends, contract, threads, runs, crops, log)
+    if not results:
+        raise BenchmarkError(
+            f"CGTrack-{variant.upper()} at {threads} thread(s): no backend to time, every one was refused: "
+            + "; ".join(f"{label}: {why}" for label, why in refused.items())
+        )
     outputs = {label: res.pop("outputs") for label, res in results.items()}
     reference = outputs.get(f"{REFERENCE_RUNTIME} fp32")
     if reference is not None:
@@ -254,25 +337,45 @@ def measure_threads(settings: SuiteSettings, models: dict, backends: List[Backen
     log(f"[{variant} @{threads}t] GEMM peaks ({settings.gemm_n}x{settings.gemm_n})")
     gemm = measure_gemm_peak(threads, settings.gemm_n, settings.gemm_repeats)
     derive(results, models["summary"]["macs"]["macs"], gemm)
-    run: Dict[str, Any] = {"runs": runs, "warmup": settings.warmup, "gemm": gemm, "backends": results, "tracker": {},
-           "ort_profile": {}}
+    run: Dict[str, Any] = {
+        "runs": runs,
+        "warmup": settings.warmup,
+        "gemm": gemm,
+        "backends": results,
+        "refused": refused,
+        "tracker": {},
+        "ort_profile": {},
+    }
     for backend in backends:
-        if backend.file.kind != "onnx":  # the tracker runs the deployable file, under each runtime that reads it
+        if backend.file.kind != "onnx" or backend.label in refused:  # the deployable file, where it is right
             continue
         log(f"[{variant} @{threads}t] tracker on {settings.tracker_frames} synthetic frames ({backend.label})")
-        run["tracker"][backend.label] = run_once(threads, f"tracker ({backend.label}, {threads} thread(s))",
-                                                 tracker_fps, backend.file.path, backend.runtime, threads,
-                                                 settings.tracker_frames, settings.seed)
+        run["tracker"][backend.label] = run_once(
+            threads,
+            f"tracker ({backend.label}, {threads} thread(s))",
+            tracker_fps,
+            backend.file.path,
+            backend.runtime,
+            threads,
+            settings.tracker_frames,
+            settings.seed,
+        )
         if settings.profile and backend.runtime == "onnxruntime":
             log(f"[{variant} @{threads}t] onnxruntime profile ({backend.label})")
             run["ort_profile"][backend.file.precision] = run_once(
-                threads, f"onnxruntime profile ({backend.label}, {threads} thread(s))", profile_onnx,
-                backend.file.path, threads, crops, min(runs, PROFILE_RUNS), settings.warmup)
+                threads,
+                f"onnxruntime profile ({backend.label}, {threads} thread(s))",
+                profile_onnx,
+                backend.file.path,
+                threads,
+                crops,
+                min(runs, PROFILE_RUNS),
+                settings.warmup,
+            )
     return run
 
 
-def run_threads(settings: SuiteSettings, models: dict, backends: List[Backend], threads: int, crops,
-                log: Log) -> dict:
+def run_threads(settings: SuiteSettings, models: dict, backends: List[Backend], threads: int, crops, log: Log) -> dict:
     with OtherLoad() as other:
         run = measure_threads(settings, models, backends, threads, crops, log)
     run["other_load_cores"] = other.cores
@@ -283,8 +386,11 @@ def run_threads(settings: SuiteSettings, models: dict, backends: List[Backend], 
 def run_suite(settings: SuiteSettings, log: Log = lambda msg: None) -> dict:
     settings.check()
     start = time.time()
-    report: Dict[str, Any] = {"environment": collect_environment(settings.threads), "settings": asdict(settings),
-                              "variants": {}}
+    report: Dict[str, Any] = {
+        "environment": collect_environment(settings.threads),
+        "settings": asdict(settings),
+        "variants": {},
+    }
     with tempfile.TemporaryDirectory(prefix="cgtrack-bench-") as tmp:
         variants: List[Optional[str]] = [None] if settings.models else list(settings.variants or ["t"])
         for variant in variants:
@@ -293,7 +399,8 @@ def run_suite(settings: SuiteSettings, log: Log = lambda msg: None) -> dict:
             crops = make_crops(settings.parity_inputs, models["contract"], seed=settings.seed)
             report["variants"][models["variant"]] = {
                 "model": models["summary"],
-                "threads": {str(n): run_threads(settings, models, backends, n, crops, log) for n in settings.threads}}
+                "threads": {str(n): run_threads(settings, models, backends, n, crops, log) for n in settings.threads},
+            }
     report["targets"] = evaluate_targets(report)
     report["environment"]["load_average_end"] = load_average()
     report["wall_time_s"] = round(time.time() - start, 1)

@@ -7,6 +7,7 @@ file, >= 1.6x its own 1-thread time, >= 50 % of the fp32 GEMM peak measured in t
 dot product; elsewhere the ratio is reported and the missing instructions named), int8 file <= 12 MB. A missed
 target says by how much and what p50 would meet it.
 """
+
 from __future__ import annotations
 
 from typing import Optional
@@ -24,8 +25,7 @@ MAX_INT8_FILE_MB = 12.0  # MB = 1e6 bytes
 
 
 def _item(name: str, description: str, target: float, measured: Optional[float], met: Optional[bool], gap: str):
-    return {"name": name, "description": description, "target": target, "measured": measured, "met": met,
-            "gap": gap}
+    return {"name": name, "description": description, "target": target, "measured": measured, "met": met, "gap": gap}
 
 
 def _p50(variant: dict, threads: int, label: str) -> Optional[float]:
@@ -33,8 +33,15 @@ def _p50(variant: dict, threads: int, label: str) -> Optional[float]:
     return backend["latency"]["p50_ms"] if backend else None
 
 
-def ratio_target(name: str, description: str, fast_ms: Optional[float], slow_ms: Optional[float], minimum: float,
-                 who: str, needs: str) -> dict:
+def ratio_target(
+    name: str,
+    description: str,
+    fast_ms: Optional[float],
+    slow_ms: Optional[float],
+    minimum: float,
+    who: str,
+    needs: str,
+) -> dict:
     """slow / fast >= minimum; missed: how far short, and the p50 of `who` that would meet it."""
     if fast_ms is None or slow_ms is None:
         return _item(name, description, minimum, None, None, f"not measured (needs {needs})")
@@ -42,9 +49,15 @@ def ratio_target(name: str, description: str, fast_ms: Optional[float], slow_ms:
     if ratio >= minimum:
         return _item(name, description, minimum, round(ratio, 3), True, f"met ({ratio:.2f}x)")
     needed = slow_ms / minimum
-    return _item(name, description, minimum, round(ratio, 3), False,
-                 f"{1 - ratio / minimum:.0%} short ({ratio:.2f}x): {who} p50 must fall from {fast_ms:.2f} to "
-                 f"{needed:.2f} ms (-{fast_ms - needed:.2f} ms)")
+    return _item(
+        name,
+        description,
+        minimum,
+        round(ratio, 3),
+        False,
+        f"{1 - ratio / minimum:.0%} short ({ratio:.2f}x): {who} p50 must fall from {fast_ms:.2f} to "
+        f"{needed:.2f} ms (-{fast_ms - needed:.2f} ms)",
+    )
 
 
 def peak_target(variant: dict) -> dict:
@@ -52,27 +65,43 @@ def peak_target(variant: dict) -> dict:
     run = variant.get("threads", {}).get("2", {})
     ort = run.get("backends", {}).get(ORT)
     if ort is None:
-        return _item("gemm_peak_share", desc, MIN_PEAK_SHARE, None, None, "not measured (needs onnxruntime fp32 "
-                     "at 2 threads)")
+        return _item(
+            "gemm_peak_share", desc, MIN_PEAK_SHARE, None, None, "not measured (needs onnxruntime fp32 at 2 threads)"
+        )
     share, peak = ort["peak_share"], run["gemm"]["fp32_gflops"]
     if share >= MIN_PEAK_SHARE:
-        return _item("gemm_peak_share", desc, MIN_PEAK_SHARE, share, True,
-                     f"met ({ort['gflops']:.0f} of {peak:.0f} GFLOP/s)")
+        return _item(
+            "gemm_peak_share", desc, MIN_PEAK_SHARE, share, True, f"met ({ort['gflops']:.0f} of {peak:.0f} GFLOP/s)"
+        )
     needed = ort["latency"]["p50_ms"] * share / MIN_PEAK_SHARE
-    return _item("gemm_peak_share", desc, MIN_PEAK_SHARE, share, False,
-                 f"{(MIN_PEAK_SHARE - share) * 100:.1f} points short ({ort['gflops']:.0f} of {peak:.0f} GFLOP/s): "
-                 f"p50 must fall from {ort['latency']['p50_ms']:.2f} to {needed:.2f} ms")
+    return _item(
+        "gemm_peak_share",
+        desc,
+        MIN_PEAK_SHARE,
+        share,
+        False,
+        f"{(MIN_PEAK_SHARE - share) * 100:.1f} points short ({ort['gflops']:.0f} of {peak:.0f} GFLOP/s): "
+        f"p50 must fall from {ort['latency']['p50_ms']:.2f} to {needed:.2f} ms",
+    )
 
 
 def int8_speed_target(variant: dict, threads: int, dot_product: list) -> dict:
     minimum = MIN_INT8_SPEEDUP[threads]
-    item = ratio_target(f"int8_speedup_{threads}t", f"onnxruntime int8 >= {minimum:.1f}x fp32 at {threads} "
-                        f"thread(s) (on a CPU with int8 dot-product instructions)", _p50(variant, threads, ORT_INT8),
-                        _p50(variant, threads, ORT), minimum, "int8", f"onnxruntime fp32 and int8 at {threads} "
-                        f"thread(s)")
+    item = ratio_target(
+        f"int8_speedup_{threads}t",
+        f"onnxruntime int8 >= {minimum:.1f}x fp32 at {threads} thread(s) (on a CPU with int8 dot-product instructions)",
+        _p50(variant, threads, ORT_INT8),
+        _p50(variant, threads, ORT),
+        minimum,
+        "int8",
+        f"onnxruntime fp32 and int8 at {threads} thread(s)",
+    )
     if not dot_product and item["measured"] is not None:
-        item.update(met=None, gap=f"not applicable: the CPU lacks int8 dot-product instructions "
-                    f"({', '.join(INT8_DOT_PRODUCT)}); measured {item['measured']:.2f}x")
+        item.update(
+            met=None,
+            gap=f"not applicable: the CPU lacks int8 dot-product instructions "
+            f"({', '.join(INT8_DOT_PRODUCT)}); measured {item['measured']:.2f}x",
+        )
     return item
 
 
@@ -83,27 +112,54 @@ def int8_size_target(variant: dict) -> dict:
         return _item("int8_file_size", desc, MAX_INT8_FILE_MB, None, None, "not measured (needs an int8 file)")
     mb = files[0]["bytes"] / 1e6
     met = mb <= MAX_INT8_FILE_MB
-    return _item("int8_file_size", desc, MAX_INT8_FILE_MB, round(mb, 2), met,
-                 f"met ({mb:.2f} MB)" if met else f"{mb - MAX_INT8_FILE_MB:.2f} MB over ({mb:.2f} MB)")
+    return _item(
+        "int8_file_size",
+        desc,
+        MAX_INT8_FILE_MB,
+        round(mb, 2),
+        met,
+        f"met ({mb:.2f} MB)" if met else f"{mb - MAX_INT8_FILE_MB:.2f} MB over ({mb:.2f} MB)",
+    )
 
 
 def evaluate_targets(report: dict) -> dict:
     """Targets for CGTrack-T, or a statement that it was not run."""
     variant = report.get("variants", {}).get(TARGET_VARIANT)
     if variant is None:
-        return {"variant": TARGET_VARIANT, "evaluated": False,
-                "note": f"the targets are for CGTrack-{TARGET_VARIANT.upper()}, which was not run"}
+        return {
+            "variant": TARGET_VARIANT,
+            "evaluated": False,
+            "note": f"the targets are for CGTrack-{TARGET_VARIANT.upper()}, which was not run",
+        }
     dot_product = report["environment"]["cpu"]["features"]["int8_dot_product"]
     items = [
-        ratio_target("speedup_vs_eager", f"onnxruntime fp32 at 2 threads >= {MIN_SPEEDUP_VS_EAGER:.1f}x PyTorch "
-                     f"eager", _p50(variant, 2, ORT), _p50(variant, 2, EAGER), MIN_SPEEDUP_VS_EAGER, "onnxruntime",
-                     "pytorch and onnxruntime fp32 at 2 threads"),
-        ratio_target("speed_vs_openvino", "onnxruntime fp32 at 2 threads at least as fast as OpenVINO fp32 on the "
-                     "same file", _p50(variant, 2, ORT), _p50(variant, 2, OPENVINO), MIN_SPEED_VS_OPENVINO,
-                     "onnxruntime", "onnxruntime and openvino fp32 at 2 threads"),
-        ratio_target("thread_scaling", f"onnxruntime fp32 at 2 threads >= {MIN_THREAD_SCALING:.1f}x its 1-thread "
-                     f"time", _p50(variant, 2, ORT), _p50(variant, 1, ORT), MIN_THREAD_SCALING, "2-thread",
-                     "onnxruntime fp32 at 1 and 2 threads"),
+        ratio_target(
+            "speedup_vs_eager",
+            f"onnxruntime fp32 at 2 threads >= {MIN_SPEEDUP_VS_EAGER:.1f}x PyTorch eager",
+            _p50(variant, 2, ORT),
+            _p50(variant, 2, EAGER),
+            MIN_SPEEDUP_VS_EAGER,
+            "onnxruntime",
+            "pytorch and onnxruntime fp32 at 2 threads",
+        ),
+        ratio_target(
+            "speed_vs_openvino",
+            "onnxruntime fp32 at 2 threads at least as fast as OpenVINO fp32 on the same file",
+            _p50(variant, 2, ORT),
+            _p50(variant, 2, OPENVINO),
+            MIN_SPEED_VS_OPENVINO,
+            "onnxruntime",
+            "onnxruntime and openvino fp32 at 2 threads",
+        ),
+        ratio_target(
+            "thread_scaling",
+            f"onnxruntime fp32 at 2 threads >= {MIN_THREAD_SCALING:.1f}x its 1-thread time",
+            _p50(variant, 2, ORT),
+            _p50(variant, 1, ORT),
+            MIN_THREAD_SCALING,
+            "2-thread",
+            "onnxruntime fp32 at 1 and 2 threads",
+        ),
         peak_target(variant),
         *(int8_speed_target(variant, n, dot_product) for n in sorted(MIN_INT8_SPEEDUP)),
         int8_size_target(variant),

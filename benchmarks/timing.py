@@ -5,6 +5,7 @@ clip (uint8 BGR, as the tracker cuts them from OpenCV frames); the worker opens 
 as that backend's contract says (exactly as the Tracker would), records its outputs for parity, then times
 batches of calls on request, with time.perf_counter around the network call only.
 """
+
 from __future__ import annotations
 
 import time
@@ -72,6 +73,7 @@ def make_crops(k: int, contract, seed: int = 0) -> Dict[str, np.ndarray]:
 
 def network_inputs(crops: Dict[str, np.ndarray], contract) -> list:
     """[(template, search)] float32 1x3xHxW pairs, normalised as the contract says."""
+
     def norm(crop):
         return processing.normalize(crop, contract.mean, contract.std, FRAME_CHANNEL_ORDER, contract.channel_order)
 
@@ -85,8 +87,12 @@ def summarize(times_s: Sequence[float]) -> dict:
         raise ValueError("no timed runs to summarise (runs must be at least 1)")
     ms = np.asarray(times_s, dtype=np.float64) * 1e3
     summary = {f"p{p}_ms": round(float(np.percentile(ms, p)), 3) for p in PERCENTILES}
-    summary.update(mean_ms=round(float(ms.mean()), 3), min_ms=round(float(ms.min()), 3),
-                   max_ms=round(float(ms.max()), 3), runs=int(ms.size))
+    summary.update(
+        mean_ms=round(float(ms.mean()), 3),
+        min_ms=round(float(ms.min()), 3),
+        max_ms=round(float(ms.max()), 3),
+        runs=int(ms.size),
+    )
     summary["fps"] = round(1e3 / summary["p50_ms"], 2)
     return summary
 
@@ -108,19 +114,33 @@ _held: Dict[str, Any] = {}  # the one backend this worker process holds
 
 
 def open_backend(backend: Backend, threads: int, crops: Dict[str, np.ndarray]) -> dict:
-    """Worker side: open the backend, run the parity crops through it (also its first, cold calls) and keep it
-    for time_batch. Returns what it is (describe(), contract weights), its load time and its outputs."""
+    """Worker side: open the backend, run the file's self-test through it, run the parity crops through it (also
+    its first, cold calls) and keep it for time_batch. Returns what it is (describe(), contract weights), its load
+    time and its outputs, or {"refused": why} when the self-test fails under this runtime: its boxes would be
+    wrong, so its speed is not worth reporting."""
+    from cgtrack_deploy.errors import SelfTestError
+    from cgtrack_deploy.tracker import run_self_test
+
     start = time.perf_counter()
     network = backend.open(threads)
     load_s = time.perf_counter() - start
+    if backend.file.kind in ("onnx", "torchscript"):  # exported files carry a self-test; the reference does not
+        try:
+            run_self_test(network)
+        except SelfTestError as e:
+            return {"refused": str(e)}
     inputs = network_inputs(crops, network.contract)
     start = time.perf_counter()
     outputs = [network(t, s) for t, s in inputs]
     first_calls_s = time.perf_counter() - start
     _held.update(network=network, inputs=inputs, timed=0)
-    return {"describe": network.describe(), "weights": network.contract.weights, "load_s": round(load_s, 3),
-            "first_calls_s": round(first_calls_s, 3),
-            "outputs": {role: np.concatenate([o[role] for o in outputs]) for role in OUTPUT_ROLES}}
+    return {
+        "describe": network.describe(),
+        "weights": network.contract.weights,
+        "load_s": round(load_s, 3),
+        "first_calls_s": round(first_calls_s, 3),
+        "outputs": {role: np.concatenate([o[role] for o in outputs]) for role in OUTPUT_ROLES},
+    }
 
 
 def time_batch(warmup: int, runs: int) -> List[float]:

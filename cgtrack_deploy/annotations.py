@@ -7,6 +7,7 @@
 Values are separated by commas, tabs, spaces or semicolons (OTB mixes them inside one file). Every error names
 the file and the 1-based line. Torch-free.
 """
+
 from __future__ import annotations
 
 import re
@@ -48,8 +49,9 @@ def read_boxes(path) -> np.ndarray:
     tokens = [row.split() for row in rows]
     for number, row in enumerate(tokens, 1):
         if len(row) != 4:
-            raise DatasetError(f"{path} line {number}: expected 4 values x,y,w,h, found {len(row)}: "
-                               f"{lines[number - 1].strip()!r}")
+            raise DatasetError(
+                f"{path} line {number}: expected 4 values x,y,w,h, found {len(row)}: {lines[number - 1].strip()!r}"
+            )
     try:
         return np.array(tokens, dtype=np.float64)
     except ValueError:
@@ -58,13 +60,15 @@ def read_boxes(path) -> np.ndarray:
                 try:
                     float(value)
                 except ValueError:
-                    raise DatasetError(f"{path} line {number}: {value!r} is not a number in "
-                                       f"{lines[number - 1].strip()!r}") from None
+                    raise DatasetError(
+                        f"{path} line {number}: {value!r} is not a number in {lines[number - 1].strip()!r}"
+                    ) from None
         raise
 
 
-def read_labels(path, count: Optional[int] = None, allowed: Optional[Collection[int]] = None,
-                what: str = "values") -> np.ndarray:
+def read_labels(
+    path, count: Optional[int] = None, allowed: Optional[Collection[int]] = None, what: str = "values"
+) -> np.ndarray:
     """Every integer of a label file, in reading order, as a flat int64 array.
 
     count: the number of values the file must hold (``what`` names them in the error); allowed: the values
@@ -77,8 +81,9 @@ def read_labels(path, count: Optional[int] = None, allowed: Optional[Collection[
                 raise DatasetError(f"{path} line {number}: {token!r} is not an integer label")
             value = int(token)
             if allowed is not None and value not in allowed:
-                raise DatasetError(f"{path} line {number}: label {value} is not one of "
-                                   f"{', '.join(map(str, sorted(allowed)))}")
+                raise DatasetError(
+                    f"{path} line {number}: label {value} is not one of {', '.join(map(str, sorted(allowed)))}"
+                )
             values.append(value)
     if count is not None and len(values) != count:
         raise DatasetError(f"{path} has {len(values)} labels, expected {count} ({what})")

@@ -7,6 +7,7 @@ file, compared by inode, so hard links and symlinked inputs count), and only a r
 which is replaced, never followed) may be replaced. A write that fails (a full disk) is an OutputPathError
 naming the output, and its temporary file is removed.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -26,8 +27,12 @@ _TEMP_NAME_ROOM = 40
 
 
 def _kind(mode: int) -> str:
-    for test, name in ((stat.S_ISCHR, "character device"), (stat.S_ISBLK, "block device"),
-                       (stat.S_ISFIFO, "FIFO (named pipe)"), (stat.S_ISSOCK, "socket")):
+    for test, name in (
+        (stat.S_ISCHR, "character device"),
+        (stat.S_ISBLK, "block device"),
+        (stat.S_ISFIFO, "FIFO (named pipe)"),
+        (stat.S_ISSOCK, "socket"),
+    ):
         if test(mode):
             return name
     return "special file"
@@ -73,8 +78,10 @@ def check_output_path(path, force: bool = False, inputs: Iterable = ()) -> Path:
     parent = path.parent if str(path.parent) else Path(".")
     limit = _name_max(parent) if parent.is_dir() else 255
     if len(os.fsencode(path.name)) > limit:
-        raise OutputPathError(f"output name {path.name[:40]!r}... is {len(os.fsencode(path.name))} bytes long; the "
-                              f"file system allows {limit}")
+        raise OutputPathError(
+            f"output name {path.name[:40]!r}... is {len(os.fsencode(path.name))} bytes long; the "
+            f"file system allows {limit}"
+        )
     try:
         st: Optional[os.stat_result] = os.lstat(path)
     except (FileNotFoundError, NotADirectoryError):
@@ -85,8 +92,10 @@ def check_output_path(path, force: bool = False, inputs: Iterable = ()) -> Path:
         if stat.S_ISDIR(st.st_mode):
             raise OutputPathError(f"output {str(path)!r} is a directory; give a file name")
         if not (stat.S_ISREG(st.st_mode) or stat.S_ISLNK(st.st_mode)):
-            raise OutputPathError(f"output {str(path)!r} is a {_kind(st.st_mode)}, not a regular file; refusing to "
-                                  f"replace it (even with --force)")
+            raise OutputPathError(
+                f"output {str(path)!r} is a {_kind(st.st_mode)}, not a regular file; refusing to "
+                f"replace it (even with --force)"
+            )
         same = _input_identities(inputs).get((st.st_dev, st.st_ino))
         if same is not None:
             what = "the input" if os.path.abspath(same) == os.path.abspath(path) else f"the input {same!r} (same file)"

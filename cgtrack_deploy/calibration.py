@@ -16,6 +16,7 @@ around the box of frame t-1 moved by a tracker-sized error (TRACKING_ERROR): the
 crop on its own previous box. With only an init box, the tracker itself is run over the frames (the fp32 network
 being quantised) and every pair it feeds that network is recorded.
 """
+
 from __future__ import annotations
 
 import math
@@ -71,8 +72,10 @@ def parse_source(text: str) -> CalibrationSource:
             return CalibrationSource("frames+box", text, path=path, init_box=box)
         if os.path.isfile(path):
             if not path.lower().endswith(VIDEO_EXTENSIONS):
-                raise SourceError(f"calibration source {text!r}: {path} is not a video ({', '.join(VIDEO_EXTENSIONS)})"
-                                  f" or a frames folder")
+                raise SourceError(
+                    f"calibration source {text!r}: {path} is not a video ({', '.join(VIDEO_EXTENSIONS)})"
+                    f" or a frames folder"
+                )
             return CalibrationSource("video", text, path=path, init_box=box)
         raise SourceError(f"calibration source {text!r}: {path} does not exist")
     name, sep, root = text.partition(":")
@@ -84,24 +87,29 @@ def parse_source(text: str) -> CalibrationSource:
         ground_truth_file(Path(text), text)
         return CalibrationSource("frames", text, path=text)
     known = ", ".join(sorted(set(DATASET_ALIASES)))
-    raise SourceError(f"calibration source {text!r}: not 'synthetic', a frames folder with a ground-truth file, "
-                      f"DATASET:ROOT ({known}), or VIDEO@x,y,w,h")
+    raise SourceError(
+        f"calibration source {text!r}: not 'synthetic', a frames folder with a ground-truth file, "
+        f"DATASET:ROOT ({known}), or VIDEO@x,y,w,h"
+    )
 
 
 def _parse_box(box_text: str, text: str) -> Tuple[float, float, float, float]:
     try:
         return processing.check_box([float(v) for v in box_text.split(",")], "init box")
     except (ValueError, CGTrackError) as e:
-        raise SourceError(f"calibration source {text!r}: the part after '@' must be the init box x,y,w,h ({e})"
-                          ) from None
+        raise SourceError(
+            f"calibration source {text!r}: the part after '@' must be the init box x,y,w,h ({e})"
+        ) from None
 
 
 def ground_truth_file(folder: Path, text: str) -> Path:
     for name in GROUND_TRUTH_NAMES:
         if (folder / name).is_file():
             return folder / name
-    raise SourceError(f"calibration source {text!r}: {folder} has no ground-truth file "
-                      f"({' or '.join(GROUND_TRUTH_NAMES)}); give VIDEO_OR_FOLDER@x,y,w,h for frames without one")
+    raise SourceError(
+        f"calibration source {text!r}: {folder} has no ground-truth file "
+        f"({' or '.join(GROUND_TRUTH_NAMES)}); give VIDEO_OR_FOLDER@x,y,w,h for frames without one"
+    )
 
 
 def folder_sequence(folder: Path, text: str) -> Sequence:
@@ -121,10 +129,12 @@ def synthetic_sequences(n_clips: int) -> List[Sequence]:
 def ground_truth_sequences(source: CalibrationSource, pairs: int) -> List[Sequence]:
     if source.kind == "synthetic":
         return synthetic_sequences(math.ceil(pairs / SYNTHETIC_PAIRS_PER_CLIP))
+    assert source.path is not None, "parse_source gives frames and dataset sources a path"
     if source.kind == "frames":
         return [folder_sequence(Path(source.path), source.text)]
     from .evaluation.datasets import load_dataset
 
+    assert source.dataset is not None
     try:
         return list(load_dataset(source.dataset, source.path))
     except DatasetError as e:
@@ -152,16 +162,21 @@ def usable_frames(sequence: Sequence) -> np.ndarray:
     return np.flatnonzero(visible[1:] & visible[:-1]) + 1
 
 
-def sequence_pairs(sequence: Sequence, count: int, contract: ModelContract, rng: np.random.Generator
-                   ) -> Iterator[Dict[str, np.ndarray]]:
+def sequence_pairs(
+    sequence: Sequence, count: int, contract: ModelContract, rng: np.random.Generator
+) -> Iterator[Dict[str, np.ndarray]]:
     """`count` pairs from one annotated sequence: its first visible box's template, search crops spread evenly."""
-    first = int(np.flatnonzero(sequence.visible)[0]) if sequence.visible.any() else None
-    frames = usable_frames(sequence)
-    frames = frames[frames > first] if first is not None else frames[:0]
-    if count <= 0 or not len(frames):
+    visible = np.flatnonzero(sequence.visible)
+    if count <= 0 or not len(visible):
         return
-    template = network_input(sequence.load(first), sequence.gt[first], contract.template_factor,
-                             contract.template_size, contract)
+    first = int(visible[0])
+    frames = usable_frames(sequence)
+    frames = frames[frames > first]
+    if not len(frames):
+        return
+    template = network_input(
+        sequence.load(first), sequence.gt[first], contract.template_factor, contract.template_size, contract
+    )
     chosen = frames[np.unique(np.linspace(0, len(frames) - 1, min(count, len(frames))).round().astype(int))]
     for t in chosen:
         box = tracking_error(sequence.gt[t - 1], rng)
@@ -201,6 +216,7 @@ def tracked_pairs(source: CalibrationSource, pairs: int, network) -> List[Dict[s
     from .tracker import Tracker
     from .video_io import open_frames, open_video
 
+    assert source.path is not None and source.init_box is not None, "parse_source gives tracked sources both"
     frames = iter(open_video(source.path) if source.kind == "video" else open_frames(source.path))
     first = next(frames, None)
     if first is None:
@@ -215,8 +231,9 @@ def tracked_pairs(source: CalibrationSource, pairs: int, network) -> List[Dict[s
     return recorder.calls
 
 
-def calibration_pairs(source: CalibrationSource, pairs: int, contract: ModelContract,
-                      network=None) -> List[Dict[str, np.ndarray]]:
+def calibration_pairs(
+    source: CalibrationSource, pairs: int, contract: ModelContract, network=None
+) -> List[Dict[str, np.ndarray]]:
     """Up to `pairs` network inputs ({"template", "search"}: 1x3xHxW float32) from `source`.
 
     `network` (the fp32 network being quantised) is needed for a source with an init box only. Raises

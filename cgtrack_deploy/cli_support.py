@@ -50,8 +50,11 @@ def warn_if_oversubscribed(prog: str, threads: int, what: str = "--threads") -> 
     """Warn when more runtime threads are asked for than there are usable CPUs (they would share cores)."""
     cores = usable_cpus()
     if threads > cores:
-        warn(prog, f"{what} {threads} is more than the {cores} usable CPU core(s); they will share cores, which is "
-                   f"usually slower than one thread per core")
+        warn(
+            prog,
+            f"{what} {threads} is more than the {cores} usable CPU core(s); they will share cores, which is "
+            f"usually slower than one thread per core",
+        )
 
 
 def os_error_text(error: OSError) -> str:
@@ -74,8 +77,7 @@ def run_command(command: click.Command, prog: str, argv: Optional[Sequence[str]]
     """Run a click command or group with the toolkit's error conventions, then exit."""
     previous = raise_on_sigterm()
     try:
-        result = command.main(args=list(argv) if argv is not None else None, prog_name=prog,
-                              standalone_mode=False)
+        result = command.main(args=list(argv) if argv is not None else None, prog_name=prog, standalone_mode=False)
     except click.exceptions.Exit as e:
         sys.exit(e.exit_code)
     except click.ClickException as e:

@@ -84,15 +84,30 @@ class ModelContract:
         out_shapes = t.output_shapes()
         ins = {role: {"name": role, "shape": shape} for role, shape in t.input_shapes().items()}
         outs = {
-            role: {"name": names[role], "shape": out_shapes[role], "activation": OUTPUT_ACTIVATIONS[role],
-                   "index": order.index(role)}
+            role: {
+                "name": names[role],
+                "shape": out_shapes[role],
+                "activation": OUTPUT_ACTIVATIONS[role],
+                "index": order.index(role),
+            }
             for role in order
         }
         return cls(
-            variant=variant.name, format=fmt, layout=layout, opset=opset, precision=precision, inputs=ins,
-            outputs=outs, channel_order="BGR" if layout == "opencv" else "RGB", mean=list(t.mean),
-            std=list(t.std), template_size=t.template_size, search_size=t.search_size,
-            template_factor=t.template_factor, search_factor=t.search_factor, feature_stride=t.feature_stride,
+            variant=variant.name,
+            format=fmt,
+            layout=layout,
+            opset=opset,
+            precision=precision,
+            inputs=ins,
+            outputs=outs,
+            channel_order="BGR" if layout == "opencv" else "RGB",
+            mean=list(t.mean),
+            std=list(t.std),
+            template_size=t.template_size,
+            search_size=t.search_size,
+            template_factor=t.template_factor,
+            search_factor=t.search_factor,
+            feature_stride=t.feature_stride,
             decode={"window": t.window, "lost_threshold": t.lost_threshold, "min_box_size": t.min_box_size},
             **extra,
         )
@@ -120,7 +135,9 @@ class ModelContract:
             try:
                 values[k] = json.loads(raw, parse_constant=_refuse_constant)
             except (TypeError, ValueError) as e:
-                raise MetadataError(f"{source}: metadata field {KEY_PREFIX}{k}={raw!r:.80} is not valid JSON ({e})") from None
+                raise MetadataError(
+                    f"{source}: metadata field {KEY_PREFIX}{k}={raw!r:.80} is not valid JSON ({e})"
+                ) from None
         return cls.from_dict(values, source)
 
     @classmethod
@@ -160,8 +177,10 @@ class ModelContract:
         bad = _Reporter(source, "")
         if self.search_size % self.feature_stride or self.template_size % self.feature_stride:
             bad.at("feature_stride", self.feature_stride, "must divide template_size and search_size")
-        expect_in = {"template": [1, 3, self.template_size, self.template_size],
-                     "search": [1, 3, self.search_size, self.search_size]}
+        expect_in = {
+            "template": [1, 3, self.template_size, self.template_size],
+            "search": [1, 3, self.search_size, self.search_size],
+        }
         for role, shape in expect_in.items():
             if list(self.inputs[role]["shape"]) != shape:
                 bad.at(f"inputs.{role}.shape", self.inputs[role]["shape"], f"expected {shape} from the sizes")
@@ -182,8 +201,11 @@ class ModelContract:
         if indices != list(range(len(OUTPUT_ROLES))):
             bad.at("outputs", {r: s["index"] for r, s in self.outputs.items()}, "indices must be 0, 1, 2")
         if (self.format == "onnx") != (self.opset is not None):
-            bad.at("opset", self.opset, "an ONNX file needs one" if self.opset is None else
-                   f"a {self.format} file has no opset")
+            bad.at(
+                "opset",
+                self.opset,
+                "an ONNX file needs one" if self.opset is None else f"a {self.format} file has no opset",
+            )
 
     def check_graph(self, graph_inputs: Dict[str, List], graph_outputs: Dict[str, List], source: str = "model") -> None:
         """Check the contract against the graph's own input/output names and shapes."""
@@ -332,8 +354,11 @@ def _tensor_specs(roles, output: bool) -> Callable:
                 bad.at(f"{where}.shape", shape, "must be four positive integers")
             if output:
                 if spec["activation"] != OUTPUT_ACTIVATIONS[role]:
-                    bad.at(f"{where}.activation", spec["activation"],
-                           f"the decode expects {OUTPUT_ACTIVATIONS[role]!r} for {role}")
+                    bad.at(
+                        f"{where}.activation",
+                        spec["activation"],
+                        f"the decode expects {OUTPUT_ACTIVATIONS[role]!r} for {role}",
+                    )
                 if not _is_int(spec["index"]):
                     bad.at(f"{where}.index", spec["index"], "must be an integer")
 

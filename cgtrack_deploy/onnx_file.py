@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from typing import BinaryIO, Dict, Tuple
+from typing import BinaryIO, Dict, Iterator, Tuple, Union
 
 from .errors import ModelFileError
 
@@ -25,7 +25,7 @@ class OnnxHeader:
     has_graph: bool = False
 
 
-def _varint(data: bytes, pos: int) -> Tuple[int, int]:
+def _varint(data: "Buffer", pos: int) -> Tuple[int, int]:
     value, shift = 0, 0
     while True:
         if pos >= len(data):
@@ -54,12 +54,17 @@ def _read_varint(stream: BinaryIO) -> int:
             raise ValueError("varint longer than 64 bits")
 
 
-def _fields(data: bytes):
+Buffer = Union[bytes, memoryview]
+FieldValue = Union[int, Buffer]
+
+
+def _fields(data: Buffer) -> Iterator[Tuple[int, int, FieldValue]]:
     """(field number, wire type, value) of a small embedded message; value is int or bytes."""
     pos = 0
     while pos < len(data):
         key, pos = _varint(data, pos)
         number, wire = key >> 3, key & 7
+        value: FieldValue
         if wire == _VARINT:
             value, pos = _varint(data, pos)
         elif wire == _LEN:
@@ -73,8 +78,22 @@ def _fields(data: bytes):
         yield number, wire, value
 
 
-def _strings(data: bytes) -> Dict[int, object]:
+def _strings(data: Buffer) -> Dict[int, FieldValue]:
     return {number: value for number, _wire, value in _fields(data)}
+
+
+def _text(entry: Dict[int, FieldValue], number: int) -> str:
+    value = entry.get(number, b"")
+    if isinstance(value, int):
+        raise ValueError(f"field {number} is a number where text belongs")
+    return bytes(value).decode("utf-8")
+
+
+def _number(entry: Dict[int, FieldValue], number: int) -> int:
+    value = entry.get(number, 0)
+    if not isinstance(value, int):
+        raise ValueError(f"field {number} is bytes where a number belongs")
+    return value
 
 
 def read_header(path) -> OnnxHeader:
@@ -98,11 +117,9 @@ def read_header(path) -> OnnxHeader:
                     if number in (_OPSET_IMPORT, _METADATA_PROPS):
                         entry = _strings(stream.read(length))
                         if number == _OPSET_IMPORT:
-                            domain = bytes(entry.get(1, b"")).decode("utf-8")
-                            header.opsets[domain] = int(entry.get(2, 0))  # type: ignore[arg-type]
+                            header.opsets[_text(entry, 1)] = _number(entry, 2)
                         else:
-                            key_text = bytes(entry.get(1, b"")).decode("utf-8")
-                            header.metadata[key_text] = bytes(entry.get(2, b"")).decode("utf-8")
+                            header.metadata[_text(entry, 1)] = _text(entry, 2)
                     else:
                         header.has_graph |= number == _GRAPH
                         stream.seek(length, os.SEEK_CUR)
@@ -128,11 +145,11 @@ def op_counts(path) -> Dict[str, int]:
     counts: Dict[str, int] = {}
     try:
         for number, wire, graph in _fields(data):
-            if number != _GRAPH or wire != _LEN:
+            if number != _GRAPH or wire != _LEN or isinstance(graph, int):
                 continue
-            for graph_field, kind, node in _fields(graph):  # type: ignore[arg-type]
-                if graph_field == _GRAPH_NODE and kind == _LEN:
-                    op_type = bytes(_strings(node).get(_NODE_OP_TYPE, b"")).decode("utf-8")  # type: ignore
+            for graph_field, kind, node in _fields(graph):
+                if graph_field == _GRAPH_NODE and kind == _LEN and not isinstance(node, int):
+                    op_type = _text(_strings(node), _NODE_OP_TYPE)
                     counts[op_type] = counts.get(op_type, 0) + 1
     except (ValueError, UnicodeDecodeError) as e:
         raise ModelFileError(f"{path}: not an ONNX model (unreadable protobuf: {e})") from None

@@ -8,6 +8,7 @@ Conventions:
 - Images are HxWx3 uint8 in a stated channel order; crops keep the channel order of the image they came from.
 - Decoded boxes are ``(cx, cy, w, h)`` normalised to the search crop (0..1).
 """
+
 from __future__ import annotations
 
 import math
@@ -48,8 +49,10 @@ def crop_side(box_xywh: Sequence[float], factor: float) -> int:
     _, _, w, h = box_xywh
     side_px = math.sqrt(w * h) * factor  # inf when w * h overflows (a box of 1e200 px)
     if not side_px <= MAX_CROP_SIDE:
-        raise BoxError(f"box {tuple(box_xywh)!r} is too large to crop (side {side_px:.3g} px at factor {factor}; "
-                       f"at most {MAX_CROP_SIDE} px)")
+        raise BoxError(
+            f"box {tuple(box_xywh)!r} is too large to crop (side {side_px:.3g} px at factor {factor}; "
+            f"at most {MAX_CROP_SIDE} px)"
+        )
     side = math.ceil(side_px)
     if side < 1:
         raise BoxError(f"box {tuple(box_xywh)!r} is too small to crop (side {side} px at factor {factor})")
@@ -65,8 +68,9 @@ def crop_corner(box_xywh: Sequence[float], side: int) -> Tuple[int, int]:
     return round(x + 0.5 * w - 0.5 * side), round(y + 0.5 * h - 0.5 * side)
 
 
-def sample_target(image: np.ndarray, box_xywh: Sequence[float], factor: float, output_size: int,
-                  out: Optional[np.ndarray] = None) -> Tuple[np.ndarray, float]:
+def sample_target(
+    image: np.ndarray, box_xywh: Sequence[float], factor: float, output_size: int, out: Optional[np.ndarray] = None
+) -> Tuple[np.ndarray, float]:
     """Square crop of side ceil(sqrt(w*h)*factor) centred on the box, zero-padded, resized to output_size.
 
     Returns ``(crop, resize_factor)``: crop is output_size x output_size x 3 uint8 in the image's channel order,
@@ -89,8 +93,15 @@ def sample_target(image: np.ndarray, box_xywh: Sequence[float], factor: float, o
         out = np.empty((output_size, output_size, 3), dtype=np.uint8)
     if not image.flags.c_contiguous:  # e.g. a flipped or channel-sliced view, which OpenCV cannot take
         image = np.ascontiguousarray(image)
-    cv2.warpAffine(image, matrix, (output_size, output_size), dst=out,
-                   flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    cv2.warpAffine(
+        image,
+        matrix,
+        (output_size, output_size),
+        dst=out,
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )
     return out, output_size / side
 
 
@@ -107,8 +118,14 @@ def check_channel_order(order: str, what: str = "channel_order") -> str:
     return order
 
 
-def normalize(crop: np.ndarray, mean: Sequence[float], std: Sequence[float], channel_order_in: str,
-              channel_order_out: str, out: Optional[np.ndarray] = None) -> np.ndarray:
+def normalize(
+    crop: np.ndarray,
+    mean: Sequence[float],
+    std: Sequence[float],
+    channel_order_in: str,
+    channel_order_out: str,
+    out: Optional[np.ndarray] = None,
+) -> np.ndarray:
     """HxWx3 uint8 crop -> 1x3xHxW float32 ``(pixel/255 - mean) / std`` in channel_order_out.
 
     ``mean`` and ``std`` are indexed in channel_order_out, i.e. mean[k] applies to output channel k (the order
@@ -143,8 +160,9 @@ def hann_window(n: int) -> np.ndarray:
     return _hann_window(int(n))
 
 
-def decode(score: np.ndarray, offset: np.ndarray, size: np.ndarray,
-           window: Optional[np.ndarray]) -> Tuple[Tuple[float, float, float, float], float]:
+def decode(
+    score: np.ndarray, offset: np.ndarray, size: np.ndarray, window: Optional[np.ndarray]
+) -> Tuple[Tuple[float, float, float, float], float]:
     """Centre-head outputs -> (box in crop normalised (cx, cy, w, h), peak score).
 
     score 1x1xNxN, offset 1x2xNxN (x, y in cells), size 1x2xNxN (w, h normalised to the crop). The cell is the
@@ -163,8 +181,9 @@ def decode(score: np.ndarray, offset: np.ndarray, size: np.ndarray,
     return (cx, cy, float(sz[0, iy, ix]), float(sz[1, iy, ix])), float(score_map[iy, ix])
 
 
-def map_box_back(box_in_crop: Sequence[float], prev_box_xywh: Sequence[float], crop_size: int,
-                 resize_factor: float) -> Tuple[float, float, float, float]:
+def map_box_back(
+    box_in_crop: Sequence[float], prev_box_xywh: Sequence[float], crop_size: int, resize_factor: float
+) -> Tuple[float, float, float, float]:
     """Normalised (cx, cy, w, h) in the search crop -> (x, y, w, h) in the image.
 
     The crop spans crop_size / resize_factor image pixels centred on the previous box's centre (docs/design.md:
@@ -178,8 +197,7 @@ def map_box_back(box_in_crop: Sequence[float], prev_box_xywh: Sequence[float], c
     return cx_img - 0.5 * w, cy_img - 0.5 * h, w, h
 
 
-def clip_box(box_xywh: Sequence[float], height: int, width: int,
-             margin: float) -> Tuple[float, float, float, float]:
+def clip_box(box_xywh: Sequence[float], height: int, width: int, margin: float) -> Tuple[float, float, float, float]:
     """Keep a box inside the image: x1 in [0, W-margin], x2 in [margin, W] (same for y), w, h >= margin.
 
     `margin` is the contract's decode.min_box_size.

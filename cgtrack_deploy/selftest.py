@@ -25,6 +25,7 @@ FRAME_SIZE = (240, 320)  # height, width
 INIT_BOX = (132.0, 92.0, 48.0, 40.0)  # x, y, w, h in the first frame
 MOTION = (6, 4)  # target displacement per frame, pixels
 STEPS = 2  # tracked frames after the init frame: two network calls
+RECORDING_RUNTIMES = ("onnxruntime", "torchscript")  # export records each format's self-test with its own runtime
 # Contract fields that do not change what the tracker does; every other field is covered by the stored digest, so
 # an edit that leaves the two steps' boxes alone (a lost threshold, a minimum box size) is still caught.
 UNDIGESTED_FIELDS = ("weights", "parity", "precision_details", "self_test", "toolkit_version")
@@ -33,8 +34,11 @@ UNDIGESTED_FIELDS = ("weights", "parity", "precision_details", "self_test", "too
 # kernels and its reference QDQ path (dequantise, fp32 op, quantise), a stand-in for another CPU's int8 kernels,
 # put an int8 file's two steps up to 1.35 px / 0.0097 apart; a swapped channel order moves them by 1.97 px or
 # more (fp16: 2.68 px / 0.019, where both paths agree exactly). Each tolerance lies between the two.
-TOLERANCES = {"fp32": {"box_px": 0.2, "score": 1e-3}, "fp16": {"box_px": 1.0, "score": 0.01},
-              "int8": {"box_px": 1.5, "score": 0.02}}
+TOLERANCES = {
+    "fp32": {"box_px": 0.2, "score": 1e-3},
+    "fp16": {"box_px": 1.0, "score": 0.01},
+    "int8": {"box_px": 1.5, "score": 0.02},
+}
 
 
 def make_frame(index: int) -> np.ndarray:
@@ -72,17 +76,27 @@ def contract_digest(contract) -> str:
 def make_spec(tracker, precision: str) -> Dict[str, Any]:
     """The self-test entry of a contract: the steps measured through `tracker`, the precision's tolerance, and
     the digest of the contract the steps were measured with."""
-    return {"version": SPEC_VERSION, "frame_size": list(FRAME_SIZE), "init_box": list(INIT_BOX),
-            "motion": list(MOTION), "steps": run_steps(tracker), "tolerance": dict(TOLERANCES[precision]),
-            "contract_sha256": contract_digest(tracker.contract)}
+    return {
+        "version": SPEC_VERSION,
+        "frame_size": list(FRAME_SIZE),
+        "init_box": list(INIT_BOX),
+        "motion": list(MOTION),
+        "steps": run_steps(tracker),
+        "tolerance": dict(TOLERANCES[precision]),
+        "contract_sha256": contract_digest(tracker.contract),
+    }
 
 
 def check_spec(spec) -> Optional[str]:
     """Why `spec` is not a self-test this toolkit can run, or None."""
     if not isinstance(spec, dict):
         return "must be a JSON object"
-    expected = {"version": SPEC_VERSION, "frame_size": list(FRAME_SIZE), "init_box": list(INIT_BOX),
-                "motion": list(MOTION)}
+    expected = {
+        "version": SPEC_VERSION,
+        "frame_size": list(FRAME_SIZE),
+        "init_box": list(INIT_BOX),
+        "motion": list(MOTION),
+    }
     for key, value in expected.items():
         if spec.get(key) != value:
             return f"{key} must be {value} (self-test version {SPEC_VERSION})"
@@ -90,12 +104,20 @@ def check_spec(spec) -> Optional[str]:
     if not (isinstance(steps, list) and len(steps) == STEPS):
         return f"steps must be a list of {STEPS} results"
     for step in steps:
-        if not (isinstance(step, dict) and set(step) == {"box", "score"} and _numbers(step["box"], 4)
-                and _numbers([step["score"]], 1)):
+        if not (
+            isinstance(step, dict)
+            and set(step) == {"box", "score"}
+            and _numbers(step["box"], 4)
+            and _numbers([step["score"]], 1)
+        ):
             return "each step must be {box: 4 finite numbers, score: a finite number}"
     tolerance = spec.get("tolerance")
-    if not (isinstance(tolerance, dict) and set(tolerance) == {"box_px", "score"}
-            and _numbers(list(tolerance.values()), 2) and min(tolerance.values()) > 0):
+    if not (
+        isinstance(tolerance, dict)
+        and set(tolerance) == {"box_px", "score"}
+        and _numbers(list(tolerance.values()), 2)
+        and min(tolerance.values()) > 0
+    ):
         return "tolerance must be {box_px, score}, both positive numbers"
     digest = spec.get("contract_sha256")
     if not (isinstance(digest, str) and len(digest) == 64 and all(c in "0123456789abcdef" for c in digest)):
@@ -106,8 +128,11 @@ def check_spec(spec) -> Optional[str]:
 
 
 def _numbers(values, n: int) -> bool:
-    return (isinstance(values, list) and len(values) == n
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values))
+    return (
+        isinstance(values, list)
+        and len(values) == n
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values)
+    )
 
 
 def verify(tracker, spec: Dict[str, Any], source: str) -> Dict[str, float]:
@@ -127,11 +152,17 @@ def verify(tracker, spec: Dict[str, Any], source: str) -> Dict[str, float]:
     tol = spec["tolerance"]
     if not (box_diff <= tol["box_px"] and score_diff <= tol["score"]):
         first = spec["steps"][0]
+        runtime = tracker.network.describe().get("runtime", "this runtime")
+        cause = (
+            "its contract or graph was changed after export"
+            if runtime in RECORDING_RUNTIMES
+            else f"its contract or graph was changed after export, or {runtime} computes this graph differently "
+            f"from the runtime the self-test was recorded with by more than the file's tolerance"
+        )
         raise SelfTestError(
             f"{source}: self-test failed: step 1 box {_fmt(got[0]['box'])} score {got[0]['score']:.4f}, the file "
             f"expects {_fmt(first['box'])} score {first['score']:.4f} (max differences {box_diff:.3g} px, score "
-            f"{score_diff:.3g}; tolerance {tol['box_px']:g} px, {tol['score']:g}): its contract or graph was "
-            f"changed after export"
+            f"{score_diff:.3g}; tolerance {tol['box_px']:g} px, {tol['score']:g}) under {runtime}: {cause}"
         )
     return {"box_px": box_diff, "score": score_diff}
 

@@ -5,6 +5,7 @@ dataset leaves a frame unannotated), the frames the dataset flags the target abs
 where its frames come from: image files, listed the first time they are needed (so scoring never touches
 image folders), or frames rendered in memory (the package's synthetic clips).
 """
+
 from __future__ import annotations
 
 import re
@@ -46,8 +47,10 @@ class FrameFiles:
             raise DatasetError(f"sequence {sequence!r}: {exc}") from None
         if self.first is None:
             if len(files) != count:
-                raise DatasetError(f"sequence {sequence!r}: {self.folder} has {len(files)} frames but the ground "
-                                   f"truth has {count} rows")
+                raise DatasetError(
+                    f"sequence {sequence!r}: {self.folder} has {len(files)} frames but the ground "
+                    f"truth has {count} rows"
+                )
             return files
         last = self.first + count - 1
         by_number: Dict[int, str] = {}
@@ -55,13 +58,17 @@ class FrameFiles:
             n = frame_number(path)
             if n is not None and self.first <= n <= last:
                 if n in by_number:
-                    raise DatasetError(f"sequence {sequence!r}: frame {n} appears twice in {self.folder} "
-                                       f"({Path(by_number[n]).name}, {Path(path).name})")
+                    raise DatasetError(
+                        f"sequence {sequence!r}: frame {n} appears twice in {self.folder} "
+                        f"({Path(by_number[n]).name}, {Path(path).name})"
+                    )
                 by_number[n] = path
         missing = [n for n in range(self.first, last + 1) if n not in by_number]
         if missing:
-            raise DatasetError(f"sequence {sequence!r}: {len(missing)} of frames {self.first}..{last} are missing "
-                               f"in {self.folder} (first missing: {missing[0]})")
+            raise DatasetError(
+                f"sequence {sequence!r}: {len(missing)} of frames {self.first}..{last} are missing "
+                f"in {self.folder} (first missing: {missing[0]})"
+            )
         return [by_number[n] for n in range(self.first, last + 1)]
 
 
@@ -78,14 +85,14 @@ class Sequence:
     def __post_init__(self):
         self.gt = np.asarray(self.gt, dtype=np.float64)
         if self.gt.ndim != 2 or self.gt.shape[1] != 4 or len(self.gt) == 0:
-            raise DatasetError(f"sequence {self.name!r}: ground truth must be N x 4 with N >= 1, got shape "
-                               f"{self.gt.shape}")
+            raise DatasetError(
+                f"sequence {self.name!r}: ground truth must be N x 4 with N >= 1, got shape {self.gt.shape}"
+            )
         if self.absent is None:
             self.absent = np.zeros(len(self.gt), dtype=bool)
         self.absent = np.asarray(self.absent, dtype=bool)
         if self.absent.shape != (len(self.gt),):
-            raise DatasetError(f"sequence {self.name!r}: {self.absent.size} absence flags for {len(self.gt)} "
-                               f"frames")
+            raise DatasetError(f"sequence {self.name!r}: {self.absent.size} absence flags for {len(self.gt)} frames")
 
     def __len__(self) -> int:
         return len(self.gt)
@@ -104,7 +111,8 @@ class Sequence:
         """Frames whose box is finite and non-empty and that are not flagged absent."""
         with np.errstate(invalid="ignore"):
             boxed = np.isfinite(self.gt).all(axis=1) & (self.gt[:, 2] > 0) & (self.gt[:, 3] > 0)
-        return boxed & ~self.absent
+        absent = np.zeros(len(self.gt), dtype=bool) if self.absent is None else self.absent
+        return boxed & ~absent
 
     def load(self, index: int) -> np.ndarray:
         """Frame ``index`` as a BGR uint8 image."""

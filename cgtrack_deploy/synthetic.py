@@ -7,10 +7,11 @@ cheap to render (one slice copy, one small resize and a few pastes per frame).
 Ground truth is the target's box clipped to the frame (its visible extent there), (x, y, w, h) in integer pixel
 units stored as float64; an occluder does not change it. Frames are BGR uint8, as OpenCV would read them.
 """
+
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterator, List, Optional, Tuple
 
 import cv2
@@ -60,7 +61,7 @@ def make_target_texture(rng: np.random.Generator, height: int, width: int, kind:
     if kind != "texture":
         raise ValueError(f"target kind {kind!r}: choose 'texture' or 'red'")
     blocks = rng.integers(0, 256, size=(4, 4, 3)).astype(np.uint8)
-    patch = cv2.resize(blocks, (width, height), interpolation=cv2.INTER_NEAREST)
+    patch = np.asarray(cv2.resize(blocks, (width, height), interpolation=cv2.INTER_NEAREST), dtype=np.uint8)
     yy, xx = np.mgrid[0:height, 0:width]
     step = max(2, min(height, width) // 6)
     checker = ((yy // step + xx // step) % 2).astype(bool)
@@ -82,8 +83,8 @@ class SyntheticClip:
     occlusion: np.ndarray  # n x 2 occluder centre offset from the target centre, NaN when absent
     height: int
     width: int
-    full_boxes: np.ndarray = None  # n x 4 unclipped target boxes
-    gt: np.ndarray = None
+    full_boxes: np.ndarray = field(init=False)  # n x 4 unclipped target boxes
+    gt: np.ndarray = field(init=False)
 
     def __post_init__(self):
         h0, w0 = self.target.shape[:2]
@@ -107,11 +108,11 @@ class SyntheticClip:
         fx1, fy1 = max(0, x), max(0, y)
         fx2, fy2 = min(frame.shape[1], x + w), min(frame.shape[0], y + h)
         if fx2 > fx1 and fy2 > fy1:
-            frame[fy1:fy2, fx1:fx2] = patch[fy1 - y:fy2 - y, fx1 - x:fx2 - x]
+            frame[fy1:fy2, fx1:fx2] = patch[fy1 - y : fy2 - y, fx1 - x : fx2 - x]
 
     def frame(self, t: int) -> np.ndarray:
         px, py = (int(v) for v in self.pan[t])
-        img = self.background[py:py + self.height, px:px + self.width].copy()
+        img = self.background[py : py + self.height, px : px + self.width].copy()
         x, y, w, h = (int(v) for v in self.full_boxes[t])
         patch = cv2.resize(self.target, (w, h), interpolation=cv2.INTER_LINEAR)
         self._paste(img, patch, x, y)
@@ -139,10 +140,18 @@ def _smooth_path(rng: np.random.Generator, n: int, low: float, high: float, cycl
     return low + (high - low) * wave
 
 
-def synthetic_clip(n_frames: int = 100, seed: int = 0, size: Tuple[int, int] = (360, 640),
-                   target: str = "texture", target_size: Optional[Tuple[int, int]] = None,
-                   scale_range: Tuple[float, float] = (0.7, 1.4), occlusion: bool = True,
-                   leave_frame: bool = False, pan: bool = True, speed: float = 1.0) -> SyntheticClip:
+def synthetic_clip(
+    n_frames: int = 100,
+    seed: int = 0,
+    size: Tuple[int, int] = (360, 640),
+    target: str = "texture",
+    target_size: Optional[Tuple[int, int]] = None,
+    scale_range: Tuple[float, float] = (0.7, 1.4),
+    occlusion: bool = True,
+    leave_frame: bool = False,
+    pan: bool = True,
+    speed: float = 1.0,
+) -> SyntheticClip:
     """Build a SyntheticClip (see make_clip for the arguments)."""
     if n_frames < 1:
         raise ValueError(f"n_frames={n_frames}: must be at least 1")
@@ -190,10 +199,18 @@ def synthetic_clip(n_frames: int = 100, seed: int = 0, size: Tuple[int, int] = (
     return SyntheticClip(background, appearance, centres, scales, pan_xy, occluder, occ_offsets, height, width)
 
 
-def make_clip(n_frames: int = 100, seed: int = 0, size: Tuple[int, int] = (360, 640), target: str = "texture",
-              target_size: Optional[Tuple[int, int]] = None, scale_range: Tuple[float, float] = (0.7, 1.4),
-              occlusion: bool = True, leave_frame: bool = False, pan: bool = True,
-              speed: float = 1.0) -> Tuple[List[np.ndarray], np.ndarray]:
+def make_clip(
+    n_frames: int = 100,
+    seed: int = 0,
+    size: Tuple[int, int] = (360, 640),
+    target: str = "texture",
+    target_size: Optional[Tuple[int, int]] = None,
+    scale_range: Tuple[float, float] = (0.7, 1.4),
+    occlusion: bool = True,
+    leave_frame: bool = False,
+    pan: bool = True,
+    speed: float = 1.0,
+) -> Tuple[List[np.ndarray], np.ndarray]:
     """Render a synthetic clip: (frames as a list of HxWx3 BGR uint8, ground truth n_frames x 4 xywh float64).
 
     size = (height, width). target: "texture" (colour blocks + checker) or "red" (solid pure red, for
@@ -202,6 +219,5 @@ def make_clip(n_frames: int = 100, seed: int = 0, size: Tuple[int, int] = (360, 
     leave_frame: the target's centre reaches the frame border, so up to half of it leaves the frame. speed
     scales how many back-and-forth motions happen per 100 frames.
     """
-    clip = synthetic_clip(n_frames, seed, size, target, target_size, scale_range, occlusion, leave_frame, pan,
-                          speed)
+    clip = synthetic_clip(n_frames, seed, size, target, target_size, scale_range, occlusion, leave_frame, pan, speed)
     return list(clip.frames()), clip.gt.copy()

@@ -1,4 +1,5 @@
 """cgtrack-track: run an exported model over a video or an image folder (onnxruntime by default, no torch)."""
+
 from __future__ import annotations
 
 import contextlib
@@ -7,7 +8,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import click
 
@@ -15,6 +16,9 @@ from .atomic import AtomicTextWriter, check_output_path, discard, write_json_ato
 from .cli_support import run_command, warn, warn_if_oversubscribed
 from .errors import FrameError, NetworkOutputError, OutputPathError, SourceError
 from .runtimes import runtime_names
+
+if TYPE_CHECKING:
+    from .tracker import Tracker
 
 PROG = "cgtrack-track"
 
@@ -47,7 +51,7 @@ class _NullWriter:
 
 
 class RunSummary(NamedTuple):
-    tracker: object
+    tracker: Tracker
     frames: int  # including the init frame
     lost_frames: int
     wall_s: float
@@ -64,8 +68,22 @@ def short_record_path(output: Path) -> Path:
     return output.with_name(output.name + ".short.json")
 
 
-def run_tracking(model, video, frames, init_box, output, render, threads, channel_order, force, progress=True,
-                 runtime=None, self_test=True, allow_short=False, **options):
+def run_tracking(
+    model,
+    video,
+    frames,
+    init_box,
+    output,
+    render,
+    threads,
+    channel_order,
+    force,
+    progress=True,
+    runtime=None,
+    self_test=True,
+    allow_short=False,
+    **options,
+):
     from tqdm import tqdm
 
     from .tracker import Tracker
@@ -84,8 +102,9 @@ def run_tracking(model, video, frames, init_box, output, render, threads, channe
     if render_path:
         AtomicVideoWriter.check(render_path)
     source = open_video(video, allow_short) if video else open_frames(frames, allow_short)
-    tracker = Tracker.from_file(model, runtime=runtime, threads=threads, channel_order=channel_order,
-                                self_test=self_test, **options)
+    tracker = Tracker.from_file(
+        model, runtime=runtime, threads=threads, channel_order=channel_order, self_test=self_test, **options
+    )
 
     iterator = iter(source)
     first = next(iterator, None)
@@ -100,13 +119,15 @@ def run_tracking(model, video, frames, init_box, output, render, threads, channe
     with contextlib.ExitStack() as outputs:
         # entered one by one, so a writer that fails to open removes the temp files opened before it
         results = outputs.enter_context(AtomicTextWriter(output_path) if output_path else _NullWriter())
-        renderer = outputs.enter_context(AtomicVideoWriter(render_path, fps_out, (width, height)) if render_path
-                                         else _NullWriter())
+        renderer = outputs.enter_context(
+            AtomicVideoWriter(render_path, fps_out, (width, height)) if render_path else _NullWriter()
+        )
         results.write_line(_format(tuple(init_box) + (1.0,)))
         if render_path:
             renderer.write(draw_box(first, init_box, None))
-        bar = tqdm(total=source.length, initial=1, unit="frame", disable=not progress, file=sys.stderr,
-                   dynamic_ncols=True)
+        bar = tqdm(
+            total=source.length, initial=1, unit="frame", disable=not progress, file=sys.stderr, dynamic_ncols=True
+        )
         with bar:
             for frame in iterator:
                 with _naming_frame(source, n_frames):
@@ -120,7 +141,7 @@ def run_tracking(model, video, frames, init_box, output, render, threads, channe
                 if n_frames % 10 == 0:
                     bar.set_postfix(fps=f"{tracker.timings.frames / max(tracker.timings.total_s, 1e-9):.1f}")
     wall = time.perf_counter() - start
-    if record_path:
+    if record_path is not None and output_path is not None:
         _record_short_run(record_path, output_path, source, n_frames)
     return RunSummary(tracker, n_frames, n_lost, wall, source)
 
@@ -145,8 +166,13 @@ def _record_short_run(record_path: Path, output_path: Path, source, n_frames: in
     if source.short is None:
         discard(record_path)
         return
-    record = {"results": output_path.name, "source": source.name, "frames_tracked": n_frames,
-              "frames_in_source": source.length, "stopped": source.short}
+    record = {
+        "results": output_path.name,
+        "source": source.name,
+        "frames_tracked": n_frames,
+        "frames_in_source": source.length,
+        "stopped": source.short,
+    }
     try:
         write_json_atomic(record_path, record)
     except BaseException:
@@ -158,13 +184,19 @@ def summary_lines(run: "RunSummary", output, render):
     tracker, n_frames, wall_s = run.tracker, run.frames, run.wall_s
     t = tracker.timings
     ms = t.per_frame_ms()
-    lines = [f"frames: {n_frames} (1 init + {t.frames} tracked); score below the lost threshold "
-             f"{tracker.lost_threshold:g} on {run.lost_frames}"]
+    lines = [
+        f"frames: {n_frames} (1 init + {t.frames} tracked); score below the lost threshold "
+        f"{tracker.lost_threshold:g} on {run.lost_frames}"
+    ]
     if t.frames:
-        lines.append(f"tracker fps: {t.frames / max(t.total_s, 1e-9):.1f} (pre/network/post only); "
-                     f"end-to-end fps incl. decoding/writing: {t.frames / max(wall_s, 1e-9):.1f}")
-        lines.append(f"per frame: network {ms['network']:.2f} ms, pre/post {ms['preprocess'] + ms['postprocess']:.2f}"
-                     f" ms (crop+normalise {ms['preprocess']:.2f}, decode+map {ms['postprocess']:.2f})")
+        lines.append(
+            f"tracker fps: {t.frames / max(t.total_s, 1e-9):.1f} (pre/network/post only); "
+            f"end-to-end fps incl. decoding/writing: {t.frames / max(wall_s, 1e-9):.1f}"
+        )
+        lines.append(
+            f"per frame: network {ms['network']:.2f} ms, pre/post {ms['preprocess'] + ms['postprocess']:.2f}"
+            f" ms (crop+normalise {ms['preprocess']:.2f}, decode+map {ms['postprocess']:.2f})"
+        )
     if output:
         lines.append(f"results: {output}")
     if render:
@@ -176,32 +208,76 @@ def summary_lines(run: "RunSummary", output, render):
 @click.argument("model", type=click.Path(dir_okay=False, path_type=str))
 @click.option("--video", type=click.Path(path_type=str), help="Video file to track in (read through OpenCV).")
 @click.option("--frames", type=click.Path(path_type=str), help="Folder of images, taken in natural sort order.")
-@click.option("--init", "init_box", required=True, callback=lambda ctx, p, v: parse_box(v),
-              help="Target box in the first frame: x,y,w,h in pixels.")
-@click.option("--output", type=click.Path(dir_okay=False, path_type=str),
-              help="Write one x,y,w,h,score line per frame (line 1 = the init box, score 1).")
-@click.option("--render", type=click.Path(dir_okay=False, path_type=str),
-              help="Write an mp4 (mp4v) with the box and score drawn.")
-@click.option("--runtime", type=click.Choice(runtime_names()), default=None,
-              help="Runtime that runs the model [default: onnxruntime for .onnx files].")
-@click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True,
-              help="Threads of the runtime (onnxruntime intra-op threads).")
-@click.option("--channel-order", type=click.Choice(["BGR", "RGB"]), default="BGR", show_default=True,
-              help="Channel order of the decoded frames (OpenCV decodes to BGR; the model's own order is read "
-                   "from its metadata and converted to).")
-@click.option("--spinning/--no-spinning", default=None,
-              help="onnxruntime only: threads spin for work during a call and stop when it returns (the default); "
-                   "--no-spinning makes them block at once, for hosts where other work runs during the call.")
-@click.option("--skip-self-test", is_flag=True,
-              help="Do not run the model file's self-test at load (the skip is logged).")
-@click.option("--allow-short", is_flag=True,
-              help="If a frame cannot be read (a truncated or damaged video, an undecodable image), track the "
-                   "frames before it instead of failing: a warning says how many, and --output gets a record "
-                   "beside it, OUTPUT.short.json (the box file itself stays plain rows).")
+@click.option(
+    "--init",
+    "init_box",
+    required=True,
+    callback=lambda ctx, p, v: parse_box(v),
+    help="Target box in the first frame: x,y,w,h in pixels.",
+)
+@click.option(
+    "--output",
+    type=click.Path(dir_okay=False, path_type=str),
+    help="Write one x,y,w,h,score line per frame (line 1 = the init box, score 1).",
+)
+@click.option(
+    "--render", type=click.Path(dir_okay=False, path_type=str), help="Write an mp4 (mp4v) with the box and score drawn."
+)
+@click.option(
+    "--runtime",
+    type=click.Choice(runtime_names()),
+    default=None,
+    help="Runtime that runs the model [default: onnxruntime for .onnx files].",
+)
+@click.option(
+    "--threads",
+    type=click.IntRange(min=1),
+    default=2,
+    show_default=True,
+    help="Threads of the runtime (onnxruntime intra-op threads).",
+)
+@click.option(
+    "--channel-order",
+    type=click.Choice(["BGR", "RGB"]),
+    default="BGR",
+    show_default=True,
+    help="Channel order of the decoded frames (OpenCV decodes to BGR; the model's own order is read "
+    "from its metadata and converted to).",
+)
+@click.option(
+    "--spinning/--no-spinning",
+    default=None,
+    help="onnxruntime only: threads spin for work during a call and stop when it returns (the default); "
+    "--no-spinning makes them block at once, for hosts where other work runs during the call.",
+)
+@click.option(
+    "--skip-self-test", is_flag=True, help="Do not run the model file's self-test at load (the skip is logged)."
+)
+@click.option(
+    "--allow-short",
+    is_flag=True,
+    help="If a frame cannot be read (a truncated or damaged video, an undecodable image), track the "
+    "frames before it instead of failing: a warning says how many, and --output gets a record "
+    "beside it, OUTPUT.short.json (the box file itself stays plain rows).",
+)
 @click.option("--force", is_flag=True, help="Replace existing --output / --render files (never an input file).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def command(model, video, frames, init_box, output, render, runtime, threads, channel_order, spinning,
-            skip_self_test, allow_short, force, quiet):
+def command(
+    model,
+    video,
+    frames,
+    init_box,
+    output,
+    render,
+    runtime,
+    threads,
+    channel_order,
+    spinning,
+    skip_self_test,
+    allow_short,
+    force,
+    quiet,
+):
     """Track one target through a video or an image folder with an exported CGTrack MODEL file.
 
     Runs on onnxruntime without PyTorch (or on --runtime); crop sizes, normalisation, channel order, output
@@ -217,16 +293,35 @@ def command(model, video, frames, init_box, output, render, runtime, threads, ch
         raise click.UsageError("give exactly one of --video FILE or --frames DIR")
     warn_if_oversubscribed(PROG, threads)
     options = {} if spinning is None else {"spinning": spinning}
-    run = run_tracking(model, video, frames, init_box, output, render, threads, channel_order, force,
-                       progress=not quiet, runtime=runtime, self_test=not skip_self_test, allow_short=allow_short,
-                       **options)
+    run = run_tracking(
+        model,
+        video,
+        frames,
+        init_box,
+        output,
+        render,
+        threads,
+        channel_order,
+        force,
+        progress=not quiet,
+        runtime=runtime,
+        self_test=not skip_self_test,
+        allow_short=allow_short,
+        **options,
+    )
     if run.source.short:
         where = f"; recorded in {short_record_path(Path(output))}" if output else ""
-        warn(PROG, f"short run (--allow-short): tracked {run.frames} of the {run.source.length} frames the source "
-                   f"holds: {run.source.short}{where}")
+        warn(
+            PROG,
+            f"short run (--allow-short): tracked {run.frames} of the {run.source.length} frames the source "
+            f"holds: {run.source.short}{where}",
+        )
     if video and run.source.length is None:
-        warn(PROG, f"{video}: the container states no frame count, so a truncated file cannot be told from a "
-                   f"whole one; {run.frames} frames were read")
+        warn(
+            PROG,
+            f"{video}: the container states no frame count, so a truncated file cannot be told from a "
+            f"whole one; {run.frames} frames were read",
+        )
     for line in summary_lines(run, output, render):
         click.echo(line, err=True)
 

@@ -8,7 +8,6 @@ trackers over the same frames therefore differ only in their networks.
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass
 from typing import Dict, Optional, Sequence, Tuple
@@ -43,8 +42,12 @@ class Timings:
 
     def per_frame_ms(self) -> Dict[str, float]:
         n = max(self.frames, 1)
-        return {"network": 1e3 * self.network_s / n, "preprocess": 1e3 * self.preprocess_s / n,
-                "postprocess": 1e3 * self.postprocess_s / n, "total": 1e3 * self.total_s / n}
+        return {
+            "network": 1e3 * self.network_s / n,
+            "preprocess": 1e3 * self.preprocess_s / n,
+            "postprocess": 1e3 * self.postprocess_s / n,
+            "total": 1e3 * self.total_s / n,
+        }
 
 
 def check_frame(frame, expected_hw: Optional[Tuple[int, int]] = None, min_side: float = 1) -> np.ndarray:
@@ -56,11 +59,15 @@ def check_frame(frame, expected_hw: Optional[Tuple[int, int]] = None, min_side: 
     if frame.ndim != 3 or frame.shape[2] != 3:
         raise FrameError(f"frame has shape {frame.shape}, expected HxWx3 (3 colour channels)")
     if frame.shape[0] < min_side or frame.shape[1] < min_side:
-        raise FrameError(f"frame is {frame.shape[1]}x{frame.shape[0]} (WxH), smaller than the smallest box the "
-                         f"tracker keeps ({min_side:g} px a side)")
+        raise FrameError(
+            f"frame is {frame.shape[1]}x{frame.shape[0]} (WxH), smaller than the smallest box the "
+            f"tracker keeps ({min_side:g} px a side)"
+        )
     if expected_hw is not None and frame.shape[:2] != expected_hw:
-        raise FrameError(f"frame size changed mid-sequence: {frame.shape[1]}x{frame.shape[0]} (WxH), "
-                         f"the sequence started at {expected_hw[1]}x{expected_hw[0]}")
+        raise FrameError(
+            f"frame size changed mid-sequence: {frame.shape[1]}x{frame.shape[0]} (WxH), "
+            f"the sequence started at {expected_hw[1]}x{expected_hw[0]}"
+        )
     if not frame.flags.c_contiguous:
         frame = np.ascontiguousarray(frame)
     return frame
@@ -101,8 +108,15 @@ class Tracker:
         self.timings = Timings()
 
     @classmethod
-    def from_file(cls, path, runtime: Optional[str] = None, threads: int = 2, channel_order: str = "BGR",
-                  self_test: bool = True, **options) -> "Tracker":
+    def from_file(
+        cls,
+        path,
+        runtime: Optional[str] = None,
+        threads: int = 2,
+        channel_order: str = "BGR",
+        self_test: bool = True,
+        **options,
+    ) -> "Tracker":
         """Tracker over an exported model file; everything it needs is read from the file's contract.
 
         `runtime` picks the backend (default: onnxruntime for .onnx files; see runtimes.RUNTIMES), `options` go
@@ -164,8 +178,9 @@ class Tracker:
         t0 = time.perf_counter()
         frame = check_frame(frame, expected_hw=self._frame_hw)
         c = self.contract
-        _, resize_factor = processing.sample_target(frame, self._state, c.search_factor, c.search_size,
-                                                    out=self._search_crop)
+        _, resize_factor = processing.sample_target(
+            frame, self._state, c.search_factor, c.search_size, out=self._search_crop
+        )
         self._normalize(self._search_crop, self._search)
         t1 = time.perf_counter()
         outputs = self.network(self._template, self._search)
@@ -174,6 +189,7 @@ class Tracker:
         self._check_outputs(outputs)
         box_in_crop, score = processing.decode(outputs["score"], outputs["offset"], outputs["size"], self._window)
         box = processing.map_box_back(box_in_crop, self._state, c.search_size, resize_factor)
+        assert self._frame_hw is not None, "initialize() sets the frame size before track()"
         height, width = self._frame_hw
         self._state = processing.clip_box(box, height, width, c.min_box_size)
         self.score = score
@@ -190,12 +206,15 @@ class Tracker:
             array = outputs.get(role)
             if array is None or tuple(array.shape) != shape:
                 got = None if array is None else tuple(array.shape)
-                raise MetadataError(f"{self.source}: network output {role!r} has shape {got}, the contract says "
-                                    f"{shape}")
+                raise MetadataError(
+                    f"{self.source}: network output {role!r} has shape {got}, the contract says {shape}"
+                )
             if not np.isfinite(array).all():
                 bad = int(np.size(array) - np.count_nonzero(np.isfinite(array)))
-                raise NetworkOutputError(f"{self.source}: frame {self.frame_index}: the network returned {bad} "
-                                         f"NaN or infinite value(s) in {role!r}; no box can be decoded")
+                raise NetworkOutputError(
+                    f"{self.source}: frame {self.frame_index}: the network returned {bad} "
+                    f"NaN or infinite value(s) in {role!r}; no box can be decoded"
+                )
 
 
 def run_self_test(network: Network) -> Dict[str, float]:
@@ -209,11 +228,15 @@ def run_self_test(network: Network) -> Dict[str, float]:
         raise SelfTestError(f"{network.source}: the file carries no self-test; export it again with cgtrack-export")
     allowed = TOLERANCES[contract.precision]
     if any(spec["tolerance"][key] > allowed[key] for key in allowed):
-        raise SelfTestError(f"{network.source}: self-test tolerance {spec['tolerance']} is looser than the "
-                            f"{contract.precision} tolerance {allowed}: the file's contract was edited after export")
+        raise SelfTestError(
+            f"{network.source}: self-test tolerance {spec['tolerance']} is looser than the "
+            f"{contract.precision} tolerance {allowed}: the file's contract was edited after export"
+        )
     try:
         return verify(Tracker(network, channel_order="BGR"), spec, network.source)
     except NetworkOutputError as e:
         detail = str(e).removeprefix(f"{network.source}: ")
-        raise SelfTestError(f"{network.source}: self-test failed: the network returns NaN or infinite values on the "
-                            f"self-test's synthetic frames ({detail}); are some of its weights NaN?") from None
+        raise SelfTestError(
+            f"{network.source}: self-test failed: the network returns NaN or infinite values on the "
+            f"self-test's synthetic frames ({detail}); are some of its weights NaN?"
+        ) from None

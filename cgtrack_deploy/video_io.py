@@ -6,6 +6,7 @@ states, or an image that cannot be decoded, is a SourceError at that frame (or, 
 of the frames, with `FrameSource.short` saying why). A written video is read back before it is published.
 Frames are numbered from 0 (the init frame), as the tracker numbers them.
 """
+
 from __future__ import annotations
 
 import os
@@ -33,10 +34,14 @@ def list_frame_files(folder) -> List[str]:
     """Image files of a folder in natural order (not assuming any digit count)."""
     folder = os.fspath(folder)
     if not os.path.isdir(folder):
-        raise SourceError(f"{folder}: frame folder not found" if not os.path.exists(folder)
-                          else f"{folder}: is not a folder")
-    names = [n for n in os.listdir(folder)
-             if n.lower().endswith(IMAGE_EXTENSIONS) and os.path.isfile(os.path.join(folder, n))]
+        raise SourceError(
+            f"{folder}: frame folder not found" if not os.path.exists(folder) else f"{folder}: is not a folder"
+        )
+    names = [
+        n
+        for n in os.listdir(folder)
+        if n.lower().endswith(IMAGE_EXTENSIONS) and os.path.isfile(os.path.join(folder, n))
+    ]
     if not names:
         raise SourceError(f"{folder}: no image files ({', '.join(IMAGE_EXTENSIONS)})")
     return [os.path.join(folder, n) for n in sorted(names, key=natural_key)]
@@ -48,8 +53,9 @@ def check_opencv_path(path) -> str:
     try:
         path.encode("utf-8")
     except UnicodeEncodeError:
-        raise SourceError(f"{path!r}: the name is not valid UTF-8, which OpenCV's video functions cannot "
-                          f"open; rename it") from None
+        raise SourceError(
+            f"{path!r}: the name is not valid UTF-8, which OpenCV's video functions cannot open; rename it"
+        ) from None
     return path
 
 
@@ -123,9 +129,11 @@ class FolderSource(FrameSource):
             if first_shape is None:
                 first_shape = image.shape
             elif image.shape != first_shape:
-                raise SourceError(f"{path}: frame size changed mid-sequence: {image.shape[1]}x{image.shape[0]} "
-                                  f"(WxH), the sequence started at {first_shape[1]}x{first_shape[0]} "
-                                  f"({self.files[0]})")
+                raise SourceError(
+                    f"{path}: frame size changed mid-sequence: {image.shape[1]}x{image.shape[0]} "
+                    f"(WxH), the sequence started at {first_shape[1]}x{first_shape[0]} "
+                    f"({self.files[0]})"
+                )
             yield image
 
 
@@ -136,8 +144,9 @@ class VideoSource(FrameSource):
             raise SourceError(f"{path}: video file not found" if not os.path.exists(path) else f"{path}: is not a file")
         self._capture = cv2.VideoCapture(check_opencv_path(path))
         if not self._capture.isOpened():
-            raise SourceError(f"{path}: OpenCV cannot open this video (damaged, truncated, or a format it does not "
-                              f"read)")
+            raise SourceError(
+                f"{path}: OpenCV cannot open this video (damaged, truncated, or a format it does not read)"
+            )
         count = int(self._capture.get(cv2.CAP_PROP_FRAME_COUNT))
         fps = self._capture.get(cv2.CAP_PROP_FPS)
         super().__init__(path, count if count > 0 else None, fps if fps and fps > 0 else None, allow_short)
@@ -150,10 +159,12 @@ class VideoSource(FrameSource):
                     ok, frame = capture.read()
                 except cv2.error:
                     ok, frame = False, None
-                if not ok:
+                if not ok or frame is None:
                     if self.length is not None and index < self.length:
-                        self._stop_short(f"{self.name}: frame {index} cannot be read, but the container states "
-                                         f"{self.length} frames: the file is truncated or damaged")
+                        self._stop_short(
+                            f"{self.name}: frame {index} cannot be read, but the container states "
+                            f"{self.length} frames: the file is truncated or damaged"
+                        )
                     return
                 if frame.ndim == 2:
                     frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
@@ -195,11 +206,12 @@ class AtomicVideoWriter:
             raise OutputPathError(f"{self.path}: output folder {self._directory} does not exist")
         self._tmp = str(temp_path_for(self.path, ".partial" + (os.path.splitext(self.path)[1] or ".mp4")))
         width, height = frame_size
-        self._writer = cv2.VideoWriter(self._tmp, cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (width, height))
+        self._writer = cv2.VideoWriter(self._tmp, cv2.VideoWriter.fourcc(*"mp4v"), float(fps), (width, height))
         if not self._writer.isOpened():
             self._discard()
-            raise OutputPathError(f"{self.path}: OpenCV cannot open an mp4v video writer for it (give a video "
-                                  f"suffix such as .mp4)")
+            raise OutputPathError(
+                f"{self.path}: OpenCV cannot open an mp4v video writer for it (give a video suffix such as .mp4)"
+            )
         self.frame_size = (width, height)
         self.frames = 0
 
@@ -212,16 +224,22 @@ class AtomicVideoWriter:
         width, height = self.frame_size
         if not (isinstance(frame, np.ndarray) and frame.dtype == np.uint8 and frame.shape == (height, width, 3)):
             shape = getattr(frame, "shape", None)
-            raise FrameError(f"{self.path}: frame {self.frames} has shape {shape}, the video is {width}x{height} "
-                             f"(WxH) uint8 BGR")
+            raise FrameError(
+                f"{self.path}: frame {self.frames} has shape {shape}, the video is {width}x{height} (WxH) uint8 BGR"
+            )
         if self._writer.write(frame) is False:  # OpenCV >= 5 reports it; older versions are caught in close()
             raise self._failed(f"OpenCV could not write frame {self.frames}")
         self.frames += 1
 
     def _failed(self, what: str) -> OutputPathError:
         free = _free_bytes(self._directory)
-        disk = ("" if free is None else f" (the disk is full: {free} bytes free)" if free < _FULL_BELOW
-                else f" ({free} bytes free)")
+        disk = (
+            ""
+            if free is None
+            else f" (the disk is full: {free} bytes free)"
+            if free < _FULL_BELOW
+            else f" ({free} bytes free)"
+        )
         return OutputPathError(f"{self.path}: cannot write the video: {what}{disk}; nothing was written")
 
     def _verify(self) -> None:
@@ -234,8 +252,10 @@ class AtomicVideoWriter:
             if count != self.frames:
                 raise self._failed(f"the finished file holds {count} frames, {self.frames} were written")
             if self.frames and size != self.frame_size:
-                raise self._failed(f"the finished file is {size[0]}x{size[1]}, the frames were "
-                                   f"{self.frame_size[0]}x{self.frame_size[1]}")
+                raise self._failed(
+                    f"the finished file is {size[0]}x{size[1]}, the frames were "
+                    f"{self.frame_size[0]}x{self.frame_size[1]}"
+                )
             if self.frames:
                 capture.set(cv2.CAP_PROP_POS_FRAMES, self.frames - 1)
                 if not capture.read()[0]:
@@ -283,6 +303,5 @@ def draw_box(frame: np.ndarray, box, score: Optional[float], lost: bool = False)
     x1, y1, x2, y2 = pixel(x, width), pixel(y, height), pixel(x + w, width), pixel(y + h, height)
     cv2.rectangle(out, (x1, y1), (x2, y2), colour, 2)
     if score is not None:
-        cv2.putText(out, f"{score:.2f}", (x1, max(12, y1 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1,
-                    cv2.LINE_AA)
+        cv2.putText(out, f"{score:.2f}", (x1, max(12, y1 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
     return out

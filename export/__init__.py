@@ -5,6 +5,7 @@
 
 Needs torch (the `export` extra); the runtime under cgtrack_deploy/ does not.
 """
+
 from .pipeline import ExportReport, export_model
 
 __all__ = ["export_model", "ExportReport"]

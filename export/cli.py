@@ -1,4 +1,5 @@
 """cgtrack-export: export CGTrack to a validated, self-describing ONNX (or TorchScript) file."""
+
 from __future__ import annotations
 
 import time
@@ -16,49 +17,120 @@ PROG = "cgtrack-export"
 
 def _random_weights_banner(variant: str, seed: int) -> str:
     bar = "!" * 78
-    return (f"{bar}\n!! WARNING: exporting CGTrack-{variant.upper()} with RANDOM weights (random-init, seed {seed}).\n"
-            f"!! No --checkpoint was given: the file will run, but its boxes mean nothing.\n"
-            f"!! The weights source is recorded in the file's metadata (cgtrack.weights).\n{bar}")
+    return (
+        f"{bar}\n!! WARNING: exporting CGTrack-{variant.upper()} with RANDOM weights (random-init, seed {seed}).\n"
+        f"!! No --checkpoint was given: the file will run, but its boxes mean nothing.\n"
+        f"!! The weights source is recorded in the file's metadata (cgtrack.weights).\n{bar}"
+    )
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--variant", default="t", show_default=True, help=f"CGTrack variant: {', '.join(VARIANTS)}.")
-@click.option("--format", "fmt", default="onnx", show_default=True, help="onnx (primary) or torchscript (deprecated upstream; traced).")
-@click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
-              help="Weights (.safetensors or .pt/.pth, CGTrack or HiT). Without it: seeded random weights.")
+@click.option(
+    "--format",
+    "fmt",
+    default="onnx",
+    show_default=True,
+    help="onnx (primary) or torchscript (deprecated upstream; traced).",
+)
+@click.option(
+    "--checkpoint",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Weights (.safetensors or .pt/.pth, CGTrack or HiT). Without it: seeded random weights.",
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random weights (no checkpoint).")
-@click.option("--output", "-o", type=click.Path(dir_okay=False), default=None,
-              help="Output file [default: ./cgtrack_<variant>.onnx, .pt, or cgtrack_<variant>_opencv.onnx].")
+@click.option(
+    "--output",
+    "-o",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Output file [default: ./cgtrack_<variant>.onnx, .pt, or cgtrack_<variant>_opencv.onnx].",
+)
 @click.option("--opset", type=int, default=17, show_default=True, help="ONNX opset (14..20).")
 @click.option("--no-simplify", is_flag=True, help="Skip onnxsim.")
 @click.option("--opencv", is_flag=True, help="cv2.TrackerVit layout: outputs output1/2/3, BGR input folded in.")
 @click.option("--force", is_flag=True, help="Replace an existing output file.")
 @click.option("--keep-failed", is_flag=True, help="Keep a model that fails validation (as NAME.failed.onnx).")
-@click.option("--atol", type=float, default=None,
-              help="Max abs error allowed per output [default: 1e-4; fp16 5e-3].")
-@click.option("--box-tol", type=float, default=None,
-              help="Max decoded-box difference, pixels of the 256 px search crop [default: 0.01; fp16 0.5].")
-@click.option("--no-validate", is_flag=True,
-              help="Skip validation and the int8 gate (the metadata then says parity unchecked).")
-@click.option("--precision", type=click.Choice(["fp32", "fp16", "int8"]), default="fp32", show_default=True,
-              help="Arithmetic inside the graph (ONNX only); inputs and outputs stay float32. See docs/precision.md.")
-@click.option("--calibration", "calibration_source", default="synthetic", show_default=True,
-              help="int8 calibration source: synthetic, a frames folder with groundtruth.txt, DATASET:ROOT "
-                   "(e.g. uav123:/data/UAV123), or VIDEO@x,y,w,h (tracked from that box).")
-@click.option("--calibration-frames", type=int, default=100, show_default=True,
-              help="int8: (template, search) crop pairs to calibrate on.")
-@click.option("--calibration-method", type=click.Choice(["minmax", "entropy", "percentile"]), default="minmax",
-              show_default=True, help="int8: onnxruntime calibration method.")
-@click.option("--gate-clips", type=int, default=6, show_default=True,
-              help="int8 gate: held-out synthetic clips tracked by the fp32 and int8 files side by side.")
+@click.option("--atol", type=float, default=None, help="Max abs error allowed per output [default: 1e-4; fp16 5e-3].")
+@click.option(
+    "--box-tol",
+    type=float,
+    default=None,
+    help="Max decoded-box difference, pixels of the 256 px search crop [default: 0.01; fp16 0.5].",
+)
+@click.option(
+    "--no-validate", is_flag=True, help="Skip validation and the int8 gate (the metadata then says parity unchecked)."
+)
+@click.option(
+    "--precision",
+    type=click.Choice(["fp32", "fp16", "int8"]),
+    default="fp32",
+    show_default=True,
+    help="Arithmetic inside the graph (ONNX only); inputs and outputs stay float32. See docs/precision.md.",
+)
+@click.option(
+    "--calibration",
+    "calibration_source",
+    default="synthetic",
+    show_default=True,
+    help="int8 calibration source: synthetic, a frames folder with groundtruth.txt, DATASET:ROOT "
+    "(e.g. uav123:/data/UAV123), or VIDEO@x,y,w,h (tracked from that box).",
+)
+@click.option(
+    "--calibration-frames",
+    type=int,
+    default=100,
+    show_default=True,
+    help="int8: (template, search) crop pairs to calibrate on.",
+)
+@click.option(
+    "--calibration-method",
+    type=click.Choice(["minmax", "entropy", "percentile"]),
+    default="minmax",
+    show_default=True,
+    help="int8: onnxruntime calibration method.",
+)
+@click.option(
+    "--gate-clips",
+    type=int,
+    default=6,
+    show_default=True,
+    help="int8 gate: held-out synthetic clips tracked by the fp32 and int8 files side by side.",
+)
 @click.option("--gate-frames", type=int, default=50, show_default=True, help="int8 gate: frames per clip.")
-@click.option("--fallback-blocks", type=int, default=8, show_default=True,
-              help="int8: blocks of nodes whose harm is measured and which are kept in fp32, worst first, until "
-                   "the gate passes (1: no fallback).")
+@click.option(
+    "--fallback-blocks",
+    type=int,
+    default=8,
+    show_default=True,
+    help="int8: blocks of nodes whose harm is measured and which are kept in fp32, worst first, until "
+    "the gate passes (1: no fallback).",
+)
 @click.option("--counts", is_flag=True, help="Print params and MACs of every variant beside the paper's, and exit.")
-def command(variant, fmt, checkpoint, seed, output, opset, no_simplify, opencv, force, keep_failed, atol, box_tol,
-            no_validate, precision, calibration_source, calibration_frames, calibration_method, gate_clips,
-            gate_frames, fallback_blocks, counts):
+def command(
+    variant,
+    fmt,
+    checkpoint,
+    seed,
+    output,
+    opset,
+    no_simplify,
+    opencv,
+    force,
+    keep_failed,
+    atol,
+    box_tol,
+    no_validate,
+    precision,
+    calibration_source,
+    calibration_frames,
+    calibration_method,
+    gate_clips,
+    gate_frames,
+    fallback_blocks,
+    counts,
+):
     """Export CGTrack: fuse, export, simplify, check, validate against PyTorch, write atomically.
 
     Example: cgtrack-export --variant t --format onnx
@@ -66,12 +138,14 @@ def command(variant, fmt, checkpoint, seed, output, opset, no_simplify, opencv, 
     """
     if counts:
         from .counts_table import rows
+
         for line in rows():
             click.echo(line)
         return
     try:
         v = get_variant(variant).name
         from .formats import check_export_args, default_output_name
+
         layout = "opencv" if opencv else "default"
         if opencv and fmt.lower() != "onnx":
             raise ValueError(f"--opencv needs --format onnx (cv2.TrackerVit reads ONNX), not {fmt}")
@@ -81,39 +155,65 @@ def command(variant, fmt, checkpoint, seed, output, opset, no_simplify, opencv, 
                 raise ValueError(f"{name} {value} must be positive")
         if precision == "int8":
             from cgtrack_deploy.calibration import parse_source
+
             from .int8_fallback import Int8Settings
+
             parse_source(calibration_source)
-            Int8Settings(calibration_frames=calibration_frames, gate_clips=gate_clips, gate_frames=gate_frames,
-                         blocks=fallback_blocks)
+            Int8Settings(
+                calibration_frames=calibration_frames,
+                gate_clips=gate_clips,
+                gate_frames=gate_frames,
+                blocks=fallback_blocks,
+            )
         from cgtrack_deploy import atomic
-        path = atomic.check_output_path(output or Path.cwd() / default_output_name(v, spec, layout, precision),
-                                        force, inputs=[checkpoint])
+
+        path = atomic.check_output_path(
+            output or Path.cwd() / default_output_name(v, spec, layout, precision), force, inputs=[checkpoint]
+        )
         if checkpoint is not None and not Path(checkpoint).is_file():
             raise CGTrackError(f"checkpoint {checkpoint}: no such file")
 
         from cgtrack_deploy.models import RandomWeightsWarning, build_cgtrack
 
         from . import export_model
+
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RandomWeightsWarning)
             model = build_cgtrack(v, checkpoint=checkpoint, seed=seed)
         if model.weights_info.get("source") == "random-init":
             click.echo(_random_weights_banner(v, seed), err=True)
-        report = export_model(model, path, fmt=spec.name, opset=opset, simplify=not no_simplify, layout=layout,
-                              validate=not no_validate, atol=atol, box_tol_px=box_tol, keep_failed=keep_failed,
-                              force=force, precision=precision, calibration_source=calibration_source,
-                              calibration_frames=calibration_frames, calibration_method=calibration_method,
-                              gate_clips=gate_clips, gate_frames=gate_frames, fallback_blocks=fallback_blocks,
-                              log=lambda line: click.echo(line, err=True))
+        report = export_model(
+            model,
+            path,
+            fmt=spec.name,
+            opset=opset,
+            simplify=not no_simplify,
+            layout=layout,
+            validate=not no_validate,
+            atol=atol,
+            box_tol_px=box_tol,
+            keep_failed=keep_failed,
+            force=force,
+            precision=precision,
+            calibration_source=calibration_source,
+            calibration_frames=calibration_frames,
+            calibration_method=calibration_method,
+            gate_clips=gate_clips,
+            gate_frames=gate_frames,
+            fallback_blocks=fallback_blocks,
+            log=lambda line: click.echo(line, err=True),
+        )
     except ValidationError as e:
         if e.report and e.report.get("validation_table"):
             click.echo(e.report["validation_table"], err=True)
         fail(PROG, f"validation failed ({len(e.failures) - 1} check(s)): " + "; ".join(e.failures))
     click.echo(report.format())
     if spec.name == "torchscript":
-        click.echo("note: TorchScript is deprecated upstream (torch.jit warns on every call); ONNX is the primary "
-                   "format", err=True)
+        click.echo(
+            "note: TorchScript is deprecated upstream (torch.jit warns on every call); ONNX is the primary format",
+            err=True,
+        )
     if not no_validate:
         click.echo("validation passed")
     else:

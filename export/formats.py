@@ -34,19 +34,21 @@ class ExportFormat:
 
 
 FORMATS = {
-    "onnx": ExportFormat("onnx", ".onnx", ("default", "opencv"), True, "onnxruntime",
-                         "cgtrack_deploy.export.onnx_export", PRECISIONS),
-    "torchscript": ExportFormat("torchscript", ".pt", ("default",), False, "torchscript",
-                                "cgtrack_deploy.export.torchscript_export"),
+    "onnx": ExportFormat(
+        "onnx", ".onnx", ("default", "opencv"), True, "onnxruntime", "cgtrack_deploy.export.onnx_export", PRECISIONS
+    ),
+    "torchscript": ExportFormat(
+        "torchscript", ".pt", ("default",), False, "torchscript", "cgtrack_deploy.export.torchscript_export"
+    ),
 }
 OPSETS = range(14, 21)  # HardSwish needs 14; the legacy exporter writes up to 20
 # Measured with OpenCV 5.1 (tests/test_precision_opencv.py).
 OPENCV_REDUCED_PRECISION = {
     "int8": "cv2.TrackerVit (OpenCV 5.1) runs a QDQ int8 graph with int8 arithmetic of its own: its boxes leave "
-            "onnxruntime's on the same file by a feature cell on about half the frames, so the accuracy gate, "
-            "measured with onnxruntime, would not hold there",
+    "onnxruntime's on the same file by a feature cell on about half the frames, so the accuracy gate, "
+    "measured with onnxruntime, would not hold there",
     "fp16": "cv2.TrackerVit (OpenCV 5.1) cannot run the fp16 graph: its Resize layer fails with "
-            "'Assertion failed: ninputs == 1 || ninputs == 2 || ninputs >= 4'",
+    "'Assertion failed: ninputs == 1 || ninputs == 2 || ninputs >= 4'",
 }
 
 
@@ -79,6 +81,8 @@ def check_export_args(fmt: str, layout: str, opset, precision: str = "fp32") -> 
     if layout not in spec.layouts:
         raise ValueError(f"layout {layout!r} is only available for ONNX (cv2.TrackerVit reads ONNX), not {spec.name}")
     if spec.has_opset and not (isinstance(opset, int) and opset in OPSETS):
-        raise ValueError(f"opset {opset!r} not supported: use {OPSETS.start}..{OPSETS.stop - 1} "
-                         f"(HardSwish needs 14; 17 is the default)")
+        raise ValueError(
+            f"opset {opset!r} not supported: use {OPSETS.start}..{OPSETS.stop - 1} "
+            f"(HardSwish needs 14; 17 is the default)"
+        )
     return spec

@@ -4,6 +4,7 @@ The converter is onnxruntime's own (onnxruntime.transformers.float16, the mainta
 float16 module), shipped with the runtime's onnxruntime: no extra dependency. keep_io_types puts one Cast after
 each input and before each output, so the tracker feeds and reads float32 as from any other file.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -25,5 +26,8 @@ def convert(fp32_path: Path, output: Path) -> Dict[str, object]:
     onnx.checker.check_model(half, full_check=True)
     onnx.save_model(half, str(output), save_as_external_data=False)
     fp16_tensors = sum(1 for init in half.graph.initializer if init.data_type == onnx.TensorProto.FLOAT16)
-    return {"converter": CONVERTER, "fp16_initializers": fp16_tensors,
-            "casts": sum(1 for n in half.graph.node if n.op_type == "Cast")}
+    return {
+        "converter": CONVERTER,
+        "fp16_initializers": fp16_tensors,
+        "casts": sum(1 for n in half.graph.node if n.op_type == "Cast"),
+    }

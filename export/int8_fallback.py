@@ -7,6 +7,7 @@ A block's harm is measured by quantising that block alone and decoding the netwo
 the gate again; the first round that passes is the file. What each fp32 block costs in speed is the ratio of
 consecutive rounds' latency, timed in one interleaved run.
 """
+
 from __future__ import annotations
 
 import shutil
@@ -24,7 +25,7 @@ from cgtrack_deploy.tracker import Tracker
 
 from . import interleaved_timing
 from .precision_gate import GateThresholds, format_figures, gate_run, track_clips
-from .quantize import QuantOptions, Quantiser
+from .quantize import Quantiser, QuantOptions
 
 GATE_THREADS = 2
 TIMING_THREADS = 1
@@ -46,8 +47,9 @@ class Int8Settings:
         if self.calibration_frames < 1:
             raise ValueError(f"--calibration-frames {self.calibration_frames}: need at least 1")
         if self.gate_clips < 1 or self.gate_frames < 2:
-            raise ValueError(f"gate of {self.gate_clips} clips x {self.gate_frames} frames: need at least 1 clip "
-                             f"of 2 frames")
+            raise ValueError(
+                f"gate of {self.gate_clips} clips x {self.gate_frames} frames: need at least 1 clip of 2 frames"
+            )
         if self.blocks < 1:
             raise ValueError(f"fallback blocks {self.blocks}: need at least 1")
 
@@ -64,8 +66,9 @@ class Int8Result:
     def failures(self) -> List[str]:
         if self.passed:
             return []
-        tried = "; ".join(f"{r['fp32_nodes']} fp32 nodes: IoU {r['iou_mean']:.3f}, AUC {r['auc_change']:+.1f}"
-                          for r in self.rounds)
+        tried = "; ".join(
+            f"{r['fp32_nodes']} fp32 nodes: IoU {r['iou_mean']:.3f}, AUC {r['auc_change']:+.1f}" for r in self.rounds
+        )
         return [f"int8 accuracy gate failed with every mix tried ({tried}): " + "; ".join(self.figures["failures"])]
 
 
@@ -77,8 +80,9 @@ def split_blocks(names: Sequence[str], blocks: int) -> List[List[str]]:
 
 
 def crop_boxes(outputs_by_role: Dict[str, np.ndarray], window) -> np.ndarray:
-    (cx, cy, w, h), _ = processing.decode(outputs_by_role["score"], outputs_by_role["offset"],
-                                          outputs_by_role["size"], window)
+    (cx, cy, w, h), _ = processing.decode(
+        outputs_by_role["score"], outputs_by_role["offset"], outputs_by_role["size"], window
+    )
     return np.array([cx - w / 2, cy - h / 2, w, h])
 
 
@@ -89,21 +93,31 @@ class Probe:
         self.feeds, self.contract = feeds, contract
         self.window = processing.hann_window(contract.feat_size) if contract.decode["window"] == "hann" else None
         names = contract.input_names
-        self.reference = np.stack([crop_boxes(fp32_network(f[names["template"]], f[names["search"]]), self.window)
-                                   for f in feeds])
+        self.reference = np.stack(
+            [crop_boxes(fp32_network(f[names["template"]], f[names["search"]]), self.window) for f in feeds]
+        )
 
     def harm(self, path: Path) -> float:
         session = make_session(str(path), session_options(GATE_THREADS), str(path))
         order = [self.contract.output_names[r] for r in self.contract.output_order]
-        boxes = np.stack([crop_boxes(self.contract.outputs_by_role(session.run(order, f)), self.window)
-                          for f in self.feeds])
+        boxes = np.stack(
+            [crop_boxes(self.contract.outputs_by_role(session.run(order, f)), self.window) for f in self.feeds]
+        )
         return float(1.0 - iou(boxes, self.reference).mean())
 
 
-def quantise_gated(fp32_path: Path, output: Path, fp32_network, contract: ModelContract,
-                   feeds: List[Dict[str, np.ndarray]], clips, settings: Int8Settings, workdir: Path,
-                   embed: Callable[[Path, ModelContract], None], log: Callable[[str], None] = lambda _: None
-                   ) -> Int8Result:
+def quantise_gated(
+    fp32_path: Path,
+    output: Path,
+    fp32_network,
+    contract: ModelContract,
+    feeds: List[Dict[str, np.ndarray]],
+    clips,
+    settings: Int8Settings,
+    workdir: Path,
+    embed: Callable[[Path, ModelContract], None],
+    log: Callable[[str], None] = lambda _: None,
+) -> Int8Result:
     """Write the int8 file at `output` (the gate passed or, if no mix passed, the last one tried).
 
     `contract` is the int8 file's contract (embedded into every candidate, so the runtime can load it);
@@ -119,8 +133,15 @@ def quantise_gated(fp32_path: Path, output: Path, fp32_network, contract: ModelC
         quantiser.quantise(path, excluded)
         embed(path, contract)
         figures = gate_run(OrtNetwork(path, threads=GATE_THREADS), clips, reference, settings.thresholds)
-        rounds.append({"fp32_nodes": len(excluded), "iou_mean": figures["iou_mean"], "iou_p5": figures["iou_p5"],
-                       "auc_change": figures["auc_change"], "passed": figures["passed"]})
+        rounds.append(
+            {
+                "fp32_nodes": len(excluded),
+                "iou_mean": figures["iou_mean"],
+                "iou_p5": figures["iou_p5"],
+                "auc_change": figures["auc_change"],
+                "passed": figures["passed"],
+            }
+        )
         log(f"int8: {len(excluded)} nodes in fp32: " + format_figures(figures))
         return figures
 
@@ -133,14 +154,23 @@ def quantise_gated(fp32_path: Path, output: Path, fp32_network, contract: ModelC
     runs = split_blocks(candidates, settings.blocks)
     if not figures["passed"] and len(runs) > 1:
         log(f"int8: measuring the harm of {len(runs)} blocks of nodes, one at a time")
-        probe = Probe(feeds[:: max(1, len(feeds) // settings.probe_pairs)][: settings.probe_pairs], fp32_network,
-                      contract)
+        probe = Probe(
+            feeds[:: max(1, len(feeds) // settings.probe_pairs)][: settings.probe_pairs], fp32_network, contract
+        )
         for index, nodes in enumerate(runs):
             path = workdir / "block.onnx"
             quantiser.quantise(path, [n for n in candidates if n not in set(nodes)])
-            blocks.append({"index": index, "nodes": len(nodes), "first": nodes[0], "last": nodes[-1],
-                           "op_types": sorted({quantiser.op_type(n) for n in nodes}), "harm": probe.harm(path),
-                           "names": nodes})
+            blocks.append(
+                {
+                    "index": index,
+                    "nodes": len(nodes),
+                    "first": nodes[0],
+                    "last": nodes[-1],
+                    "op_types": sorted({quantiser.op_type(n) for n in nodes}),
+                    "harm": probe.harm(path),
+                    "names": nodes,
+                }
+            )
         order = sorted(range(len(blocks)), key=lambda i: -blocks[i]["harm"])
         for k in range(1, len(blocks)):
             excluded = [n for i in sorted(order[:k]) for n in blocks[i]["names"]]
@@ -171,6 +201,12 @@ def speed_costs(fp32_path: Path, files: List[Path], feed, blocks: List[Dict], ro
         if k is not None:
             block["speed_cost"] = ms[f"round{k}"] / ms[f"round{k - 1}"]
     final = f"round{len(files) - 1}"
-    return {"threads": TIMING_THREADS, "median_ms": ms, "int8_all_vs_fp32": ms["round0"] / ms["fp32"],
-            "file_vs_fp32": ms[final] / ms["fp32"], "file_vs_int8_all": ms[final] / ms["round0"],
-            "load_average": [load_before, load_average()], "cpu": interleaved_timing.cpu_summary()}
+    return {
+        "threads": TIMING_THREADS,
+        "median_ms": ms,
+        "int8_all_vs_fp32": ms["round0"] / ms["fp32"],
+        "file_vs_fp32": ms[final] / ms["fp32"],
+        "file_vs_int8_all": ms[final] / ms["round0"],
+        "load_average": [load_before, load_average()],
+        "cpu": interleaved_timing.cpu_summary(),
+    }

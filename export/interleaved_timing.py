@@ -3,6 +3,7 @@
 Interleaving spreads the other load of a shared machine over all files alike, so the ratios hold up where the
 absolute times do not; the absolute times and the load average are reported beside them as measured.
 """
+
 from __future__ import annotations
 
 import os
@@ -16,18 +17,20 @@ from cgtrack_deploy.runtimes.ort_network import make_session, session_options
 WARMUP_CALLS = 2
 
 
-def median_ms(files: Mapping[str, os.PathLike], feed: Dict[str, np.ndarray], rounds: int = 15,
-              threads: int = 1) -> Dict[str, float]:
+def median_ms(
+    files: Mapping[str, os.PathLike], feed: Dict[str, np.ndarray], rounds: int = 15, threads: int = 1
+) -> Dict[str, float]:
     """{label: median milliseconds per network call} over `rounds` interleaved calls of each file."""
-    sessions = {label: make_session(os.fspath(path), session_options(threads), os.fspath(path))
-                for label, path in files.items()}
+    sessions = {
+        label: make_session(os.fspath(path), session_options(threads), os.fspath(path)) for label, path in files.items()
+    }
     for session in sessions.values():
         for _ in range(WARMUP_CALLS):
             session.run(None, feed)
     times = {label: [] for label in sessions}
     labels = list(sessions)
     for r in range(rounds):
-        for label in labels[r % len(labels):] + labels[:r % len(labels)]:  # rotate who goes first
+        for label in labels[r % len(labels) :] + labels[: r % len(labels)]:  # rotate who goes first
             t0 = time.perf_counter()
             sessions[label].run(None, feed)
             times[label].append(time.perf_counter() - t0)

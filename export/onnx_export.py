@@ -1,4 +1,5 @@
 """Fused PyTorch network -> one self-contained, simplified, checked ONNX file with the tracking contract."""
+
 from __future__ import annotations
 
 import time
@@ -22,15 +23,30 @@ def node_counts(model: onnx.ModelProto) -> Dict[str, int]:
     return dict(sorted(Counter(n.op_type for n in model.graph.node).items()))
 
 
-def trace_to_onnx(network: torch.nn.Module, example: Tuple[torch.Tensor, torch.Tensor], path: Path,
-                  opset: int, input_names, output_names) -> onnx.ModelProto:
+def trace_to_onnx(
+    network: torch.nn.Module,
+    example: Tuple[torch.Tensor, torch.Tensor],
+    path: Path,
+    opset: int,
+    input_names,
+    output_names,
+) -> onnx.ModelProto:
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*legacy TorchScript-based ONNX export.*")
         warnings.filterwarnings("ignore", message=".*will be removed.*")
         warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
-        torch.onnx.export(network, example, str(path), dynamo=False, external_data=False, opset_version=opset,
-                          input_names=list(input_names), output_names=list(output_names),
-                          do_constant_folding=True, dynamic_axes=None)
+        torch.onnx.export(
+            network,
+            example,
+            str(path),
+            dynamo=False,
+            external_data=False,
+            opset_version=opset,
+            input_names=list(input_names),
+            output_names=list(output_names),
+            do_constant_folding=True,
+            dynamic_axes=None,
+        )
     return onnx.load(str(path))
 
 
@@ -54,24 +70,33 @@ def graph_checks(model: onnx.ModelProto, expected_convs: int) -> List[str]:
     failures = []
     counts = Counter(n.op_type for n in model.graph.node)
     if counts.get("BatchNormalization", 0):
-        failures.append(f"graph has {counts['BatchNormalization']} BatchNormalization node(s), expected 0 "
-                        f"(fuse_model must fold every BN)")
+        failures.append(
+            f"graph has {counts['BatchNormalization']} BatchNormalization node(s), expected 0 "
+            f"(fuse_model must fold every BN)"
+        )
     constants = constant_names(model)
-    table_gathers = [n.name or n.output[0] for n in model.graph.node
-                     if n.op_type in GATHER_OPS and n.input and n.input[0] in constants]
+    table_gathers = [
+        n.name or n.output[0]
+        for n in model.graph.node
+        if n.op_type in GATHER_OPS and n.input and n.input[0] in constants
+    ]
     if table_gathers:
-        failures.append(f"graph gathers from {len(table_gathers)} constant table(s) (attention biases must be "
-                        f"precomputed constants): {', '.join(table_gathers[:5])}")
+        failures.append(
+            f"graph gathers from {len(table_gathers)} constant table(s) (attention biases must be "
+            f"precomputed constants): {', '.join(table_gathers[:5])}"
+        )
     if counts.get("Conv", 0) != expected_convs:
-        failures.append(f"graph has {counts.get('Conv', 0)} Conv nodes, expected {expected_convs} (one per Conv2d "
-                        f"or Linear call of the unfused model, BatchNorm folded; the EG head's branches share each)")
+        failures.append(
+            f"graph has {counts.get('Conv', 0)} Conv nodes, expected {expected_convs} (one per Conv2d "
+            f"or Linear call of the unfused model, BatchNorm folded; the EG head's branches share each)"
+        )
     return failures
 
 
 def graph_io(model: onnx.ModelProto) -> Tuple[Dict[str, list], Dict[str, list]]:
     def dims(value_info):
-        return [d.dim_value if d.HasField("dim_value") else d.dim_param
-                for d in value_info.type.tensor_type.shape.dim]
+        return [d.dim_value if d.HasField("dim_value") else d.dim_param for d in value_info.type.tensor_type.shape.dim]
+
     init = {i.name for i in model.graph.initializer}
     ins = {v.name: dims(v) for v in model.graph.input if v.name not in init}
     outs = {v.name: dims(v) for v in model.graph.output}
@@ -87,8 +112,10 @@ def set_contract(model: onnx.ModelProto, contract: ModelContract) -> None:
         model.metadata_props.add(key=key, value=value)
     model.producer_name = "cgtrack-deploy"
     model.producer_version = contract.toolkit_version
-    model.doc_string = (f"CGTrack-{contract.variant.upper()} ({contract.layout} layout, {contract.channel_order} "
-                        f"input); tracking contract in metadata_props cgtrack.*")
+    model.doc_string = (
+        f"CGTrack-{contract.variant.upper()} ({contract.layout} layout, {contract.channel_order} "
+        f"input); tracking contract in metadata_props cgtrack.*"
+    )
 
 
 def save(model: onnx.ModelProto, path: Path) -> None:
@@ -98,8 +125,11 @@ def save(model: onnx.ModelProto, path: Path) -> None:
 def layer_calls(model: torch.nn.Module, example) -> Dict[str, int]:
     """How often one forward pass calls each Conv2d and Linear module, by qualified name."""
     calls: Counter = Counter()
-    hooks = [m.register_forward_hook(lambda *_, name=name: calls.update([name])) for name, m in model.named_modules()
-             if isinstance(m, (torch.nn.Conv2d, torch.nn.Linear))]
+    hooks = [
+        m.register_forward_hook(lambda *_, name=name: calls.update([name]))
+        for name, m in model.named_modules()
+        if isinstance(m, (torch.nn.Conv2d, torch.nn.Linear))
+    ]
     try:
         with torch.no_grad():
             model(*example)
@@ -122,8 +152,15 @@ def expected_conv_count(reference: torch.nn.Module, example) -> int:
     return total
 
 
-def write(network: torch.nn.Module, example, path: Path, contract: ModelContract, *, simplify: bool,
-          reference: torch.nn.Module) -> dict:
+def write(
+    network: torch.nn.Module,
+    example,
+    path: Path,
+    contract: ModelContract,
+    *,
+    simplify: bool,
+    reference: torch.nn.Module,
+) -> dict:
     """Export, simplify, check; the file at `path` holds the result with `contract` embedded.
 
     `reference` is the unfused model, from which the expected Conv count follows (expected_conv_count).
@@ -132,8 +169,9 @@ def write(network: torch.nn.Module, example, path: Path, contract: ModelContract
     info = {"exporter": EXPORTER, "opset": contract.opset, "expected_convs": expected_convs}
     output_names = [contract.output_names[role] for role in contract.output_order]
     t0 = time.perf_counter()
-    model = trace_to_onnx(network, example, path, contract.opset, [contract.inputs[r]["name"] for r in contract.inputs],
-                          output_names)
+    model = trace_to_onnx(
+        network, example, path, contract.opset, [contract.inputs[r]["name"] for r in contract.inputs], output_names
+    )
     info["export_s"] = time.perf_counter() - t0
     info["nodes_before"] = node_counts(model)
     if simplify:

@@ -11,6 +11,7 @@ network wants y_c = (q_c/255 - mean[c]) / std[c] with q_0 = red = p_2, so with j
   wrongly receive the offset too. So one constant Add on each input does it before the conv, which then pads
   the corrected values exactly as the RGB network pads its own.
 """
+
 from __future__ import annotations
 
 import copy
@@ -48,8 +49,9 @@ def find_input_conv(model: nn.Module) -> Tuple[str, nn.Conv2d]:
     """The single Conv2d that reads the 3-channel images (the first patch-embedding conv)."""
     found = [(name, m) for name, m in model.named_modules() if isinstance(m, nn.Conv2d) and m.in_channels == 3]
     if len(found) != 1:
-        raise RuntimeError(f"expected exactly one 3-channel input conv to fold the BGR swap into, found "
-                           f"{[n for n, _ in found]}")
+        raise RuntimeError(
+            f"expected exactly one 3-channel input conv to fold the BGR swap into, found {[n for n, _ in found]}"
+        )
     return found[0]
 
 

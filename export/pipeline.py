@@ -27,9 +27,9 @@ from . import fp16, reduced_precision
 from . import validate as validation
 from .formats import check_export_args, default_output_name
 from .int8_fallback import Int8Settings
+from .opencv import OpenCVInput
 from .precision_gate import GateThresholds
 from .quantize import QuantOptions
-from .opencv import OpenCVInput
 from .torch_network import reference_contract
 
 VALIDATION_THREADS = 2
@@ -40,8 +40,10 @@ class ExportReport(dict):
 
     def format(self) -> str:
         opset = f", opset {self['opset']}" if self["opset"] else ""
-        lines = [f"exported {self['variant_name']} -> {self['path']} ({self['format']}, {self['layout']} layout, "
-                 f"{self['precision']}, {self['exporter']}{opset})"]
+        lines = [
+            f"exported {self['variant_name']} -> {self['path']} ({self['format']}, {self['layout']} layout, "
+            f"{self['precision']}, {self['exporter']}{opset})"
+        ]
         if self.get("nodes_before"):
             lines.append(nodes_table(self["nodes_before"], self.get("nodes_after", {}), self.get("simplified")))
         lines.append(f"file size {self['file_bytes'] / 1e6:.2f} MB; weights: {self['weights']}")
@@ -78,25 +80,50 @@ class GraphOutputs(nn.Module):
 
 
 def make_contract(model, fmt: str, layout: str, opset: Optional[int], precision: str = "fp32") -> ModelContract:
-    contract = ModelContract.for_variant(model.variant, fmt=fmt, layout=layout, opset=opset, precision=precision,
-                                         weights=dict(getattr(model, "weights_info", {"source": "unknown"})))
+    contract = ModelContract.for_variant(
+        model.variant,
+        fmt=fmt,
+        layout=layout,
+        opset=opset,
+        precision=precision,
+        weights=dict(getattr(model, "weights_info", {"source": "unknown"})),
+    )
     if layout == "opencv":
         contract.preprocessing_folded = {
-            "bgr_to_rgb": True, "input_channel_order": "BGR",
+            "bgr_to_rgb": True,
+            "input_channel_order": "BGR",
             "normalisation": "cv2.TrackerVit: mean/std applied position-wise to B,G,R (no swap); the first conv's "
-                             "input channels are permuted and rescaled and one constant Add per input corrects "
-                             "the mean, so the graph is exact on that input"}
+            "input channels are permuted and rescaled and one constant Add per input corrects "
+            "the mean, so the graph is exact on that input",
+        }
     return contract
 
 
-def export_model(model: nn.Module, output_path=None, fmt: str = "onnx", opset: int = 17, simplify: bool = True,
-                 layout: str = "default", validate: bool = True, atol: Optional[float] = None,
-                 box_tol_px: Optional[float] = None, keep_failed: bool = False, force: bool = False, *,
-                 precision: str = "fp32", calibration_source: str = "synthetic", calibration_frames: int = 100,
-                 calibration_method: str = "minmax", gate_clips: int = 6, gate_frames: int = 50,
-                 gate_thresholds: GateThresholds = GateThresholds(), fallback_blocks: int = 8,
-                 fuser: Optional[Callable] = None,
-                 samples: Optional[list] = None, log: Callable[[str], None] = lambda _: None) -> ExportReport:
+def export_model(
+    model: nn.Module,
+    output_path=None,
+    fmt: str = "onnx",
+    opset: int = 17,
+    simplify: bool = True,
+    layout: str = "default",
+    validate: bool = True,
+    atol: Optional[float] = None,
+    box_tol_px: Optional[float] = None,
+    keep_failed: bool = False,
+    force: bool = False,
+    *,
+    precision: str = "fp32",
+    calibration_source: str = "synthetic",
+    calibration_frames: int = 100,
+    calibration_method: str = "minmax",
+    gate_clips: int = 6,
+    gate_frames: int = 50,
+    gate_thresholds: GateThresholds = GateThresholds(),
+    fallback_blocks: int = 8,
+    fuser: Optional[Callable] = None,
+    samples: Optional[list] = None,
+    log: Callable[[str], None] = lambda _: None,
+) -> ExportReport:
     """Export `model` (unfused, eval) to one validated file; see the module docstring of cgtrack_deploy.export.
 
     precision "fp16" or "int8" (ONNX only) reduces the precision inside the graph (docs/precision.md). atol and
@@ -118,9 +145,15 @@ def export_model(model: nn.Module, output_path=None, fmt: str = "onnx", opset: i
     box_tol_px = default_box_tol if box_tol_px is None else box_tol_px
     if precision == "int8":
         source = calibration.parse_source(calibration_source)
-        int8 = Int8Settings(calibration=calibration_source, calibration_frames=calibration_frames,
-                            options=QuantOptions(method=calibration_method), gate_clips=gate_clips,
-                            gate_frames=gate_frames, thresholds=gate_thresholds, blocks=fallback_blocks)
+        int8 = Int8Settings(
+            calibration=calibration_source,
+            calibration_frames=calibration_frames,
+            options=QuantOptions(method=calibration_method),
+            gate_clips=gate_clips,
+            gate_frames=gate_frames,
+            thresholds=gate_thresholds,
+            blocks=fallback_blocks,
+        )
     writer = spec.writer()
     contract = make_contract(model, spec.name, layout, opset if spec.has_opset else None, precision)
     if output_path is None:
@@ -138,9 +171,16 @@ def export_model(model: nn.Module, output_path=None, fmt: str = "onnx", opset: i
     net = OpenCVInput(fused, contract.mean, contract.std) if layout == "opencv" else fused
     net = GraphOutputs(net, reference_contract(model), contract).eval()
 
-    report = ExportReport(variant=contract.variant, variant_name=f"CGTrack-{contract.variant.upper()}",
-                          format=spec.name, layout=layout, opset=contract.opset, precision=contract.precision,
-                          weights=contract.weights, random_weights=contract.weights.get("source") == "random-init")
+    report = ExportReport(
+        variant=contract.variant,
+        variant_name=f"CGTrack-{contract.variant.upper()}",
+        format=spec.name,
+        layout=layout,
+        opset=contract.opset,
+        precision=contract.precision,
+        weights=contract.weights,
+        random_weights=contract.weights.get("source") == "random-init",
+    )
     tmp = atomic.temp_path_for(path, suffix=".tmp" + spec.suffix)  # keeps the suffix the runtime reads
     fp32_file = tmp if precision == "fp32" else atomic.temp_path_for(path, suffix=".fp32.tmp" + spec.suffix)
     try:
@@ -161,8 +201,9 @@ def export_model(model: nn.Module, output_path=None, fmt: str = "onnx", opset: i
         network = None
         t0 = time.perf_counter()
         try:
-            network = open_network(fp32_file if precision == "int8" else tmp, runtime=spec.runtime,
-                                   threads=VALIDATION_THREADS)
+            network = open_network(
+                fp32_file if precision == "int8" else tmp, runtime=spec.runtime, threads=VALIDATION_THREADS
+            )
         except (MetadataError, ModelFileError) as e:
             failures.append(f"the written file does not load under {spec.runtime}: {e}")
         if network is not None:
@@ -178,8 +219,9 @@ def export_model(model: nn.Module, output_path=None, fmt: str = "onnx", opset: i
         if precision == "int8" and network is not None and not failures:
             t0 = time.perf_counter()
             contract.parity["graph"] = "fp32, before quantisation"
-            result = reduced_precision.int8_step(fp32_file, tmp, network, contract, int8, source, writer.embed, log,
-                                                 gate=validate)
+            result = reduced_precision.int8_step(
+                fp32_file, tmp, network, contract, int8, source, writer.embed, log, gate=validate
+            )
             timings["int8"] = time.perf_counter() - t0
             failures += result.failures() if result is not None else []
             network = open_network(tmp, runtime=spec.runtime, threads=VALIDATION_THREADS)

@@ -15,6 +15,7 @@ trackers follow slightly different, equally good paths (measured: an fp16 file w
 The clips are synthetic held-out clips (seeds from training.synthetic_source.HELD_OUT_SEED up), which
 calibration never uses.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -63,8 +64,13 @@ def gate_clips(n_clips: int, n_frames: int):
 
 
 def _run(seed, clip, steps, starts) -> ClipRun:
-    return ClipRun(seed, np.asarray([b for b, _ in steps], dtype=np.float64),
-                   np.asarray([s for _, s in steps], dtype=np.float64), clip.gt[1:], np.asarray(starts, np.float64))
+    return ClipRun(
+        seed,
+        np.asarray([b for b, _ in steps], dtype=np.float64),
+        np.asarray([s for _, s in steps], dtype=np.float64),
+        clip.gt[1:],
+        np.asarray(starts, np.float64),
+    )
 
 
 def track_clips(tracker, clips) -> List[ClipRun]:
@@ -101,12 +107,12 @@ def _stack(runs: Sequence[ClipRun], what: str) -> np.ndarray:
 
 def gate_run(network, clips, reference: Sequence[ClipRun], thresholds: GateThresholds) -> Dict:
     """The gate's figures for `network` against the fp32 tracker's `reference` runs on `clips`."""
-    return compare(reference, follow_clips(network, clips, reference), track_clips(Tracker(network), clips),
-                   thresholds)
+    return compare(reference, follow_clips(network, clips, reference), track_clips(Tracker(network), clips), thresholds)
 
 
-def compare(reference: Sequence[ClipRun], followed: Sequence[ClipRun], free: Sequence[ClipRun],
-            thresholds: GateThresholds) -> Dict:
+def compare(
+    reference: Sequence[ClipRun], followed: Sequence[ClipRun], free: Sequence[ClipRun], thresholds: GateThresholds
+) -> Dict:
     """The gate's figures, and whether they pass: `followed` started every frame from the fp32 `reference`
     tracker's box, `free` followed its own boxes."""
     ref_boxes, boxes = _stack(reference, "boxes"), _stack(followed, "boxes")
@@ -115,13 +121,19 @@ def compare(reference: Sequence[ClipRun], followed: Sequence[ClipRun], free: Seq
     score_error = np.abs(_stack(followed, "scores") - _stack(reference, "scores"))
     auc_ref, auc = success_auc_points(reference), success_auc_points(free)
     figures = {
-        "clips": len(reference), "frames": int(len(overlap)),
+        "clips": len(reference),
+        "frames": int(len(overlap)),
         "seeds": [int(reference[0].seed), int(reference[-1].seed)],
-        "iou_mean": float(overlap.mean()), "iou_p5": float(np.percentile(overlap, 5)),
-        "drift_px_mean": float(drift.mean()), "drift_px_p95": float(np.percentile(drift, 95)),
+        "iou_mean": float(overlap.mean()),
+        "iou_p5": float(np.percentile(overlap, 5)),
+        "drift_px_mean": float(drift.mean()),
+        "drift_px_p95": float(np.percentile(drift, 95)),
         "drift_px_max": float(drift.max()),
-        "score_error_mean": float(score_error.mean()), "score_error_max": float(score_error.max()),
-        "auc_fp32": auc_ref, "auc": auc, "auc_change": auc - auc_ref,
+        "score_error_mean": float(score_error.mean()),
+        "score_error_max": float(score_error.max()),
+        "auc_fp32": auc_ref,
+        "auc": auc,
+        "auc_change": auc - auc_ref,
         "free_running_iou_mean": float(iou(_stack(free, "boxes"), ref_boxes).mean()),
         "thresholds": thresholds.to_dict(),
     }
@@ -135,16 +147,19 @@ def failures(figures: Dict, thresholds: GateThresholds) -> List[str]:
     if not figures["iou_mean"] >= thresholds.min_mean_iou:
         out.append(f"box IoU against the fp32 tracker {figures['iou_mean']:.3f} < {thresholds.min_mean_iou:g}")
     if not abs(figures["auc_change"]) <= thresholds.max_auc_change:
-        out.append(f"success AUC {figures['auc']:.1f} vs fp32 {figures['auc_fp32']:.1f}: "
-                   f"{figures['auc_change']:+.1f} points, beyond {thresholds.max_auc_change:g}")
+        out.append(
+            f"success AUC {figures['auc']:.1f} vs fp32 {figures['auc_fp32']:.1f}: "
+            f"{figures['auc_change']:+.1f} points, beyond {thresholds.max_auc_change:g}"
+        )
     return out
 
 
 def format_figures(figures: Dict, label: str = "int8") -> str:
-    return (f"{label} vs fp32 tracker on {figures['clips']} held-out clips ({figures['frames']} frames, seeds "
-            f"{figures['seeds'][0]}..{figures['seeds'][1]}), from the same box each frame: box IoU mean "
-            f"{figures['iou_mean']:.3f}, p5 {figures['iou_p5']:.3f}; centre drift mean {figures['drift_px_mean']:.2f} "
-            f"px, p95 {figures['drift_px_p95']:.2f} px; score error mean {figures['score_error_mean']:.4f}, max "
-            f"{figures['score_error_max']:.4f}. Free-running: success AUC {figures['auc']:.1f} vs "
-            f"{figures['auc_fp32']:.1f} ({figures['auc_change']:+.1f}), box IoU {figures['free_running_iou_mean']:.3f}")
-
+    return (
+        f"{label} vs fp32 tracker on {figures['clips']} held-out clips ({figures['frames']} frames, seeds "
+        f"{figures['seeds'][0]}..{figures['seeds'][1]}), from the same box each frame: box IoU mean "
+        f"{figures['iou_mean']:.3f}, p5 {figures['iou_p5']:.3f}; centre drift mean {figures['drift_px_mean']:.2f} "
+        f"px, p95 {figures['drift_px_p95']:.2f} px; score error mean {figures['score_error_mean']:.4f}, max "
+        f"{figures['score_error_max']:.4f}. Free-running: success AUC {figures['auc']:.1f} vs "
+        f"{figures['auc_fp32']:.1f} ({figures['auc_change']:+.1f}), box IoU {figures['free_running_iou_mean']:.3f}"
+    )

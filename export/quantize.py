@@ -7,6 +7,7 @@ of x86 integer GEMMs with and without VNNI; ARM runs it too), QuantizeLinear/Deq
 nodes of QuantOptions.op_types only: quantising the data movement between them (Reshape, Transpose, Softmax,
 Add) costs more in Q/DQ nodes than it saves on CPUs.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -21,8 +22,11 @@ import onnx
 from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod, QuantFormat, QuantType, quantize_static
 from onnxruntime.quantization.shape_inference import quant_pre_process
 
-METHODS = {"minmax": CalibrationMethod.MinMax, "entropy": CalibrationMethod.Entropy,
-           "percentile": CalibrationMethod.Percentile}
+METHODS = {
+    "minmax": CalibrationMethod.MinMax,
+    "entropy": CalibrationMethod.Entropy,
+    "percentile": CalibrationMethod.Percentile,
+}
 QUANT_TYPES = {"uint8": QuantType.QUInt8, "int8": QuantType.QInt8}
 
 
@@ -53,8 +57,10 @@ class QuantOptions:
             raise ValueError(f"percentile {self.percentile}: must be in (0, 100]")
 
     def extra_options(self) -> Dict[str, object]:
-        extra: Dict[str, object] = {"ActivationSymmetric": self.activation_symmetric,
-                                    "WeightSymmetric": self.weight_symmetric}
+        extra: Dict[str, object] = {
+            "ActivationSymmetric": self.activation_symmetric,
+            "WeightSymmetric": self.weight_symmetric,
+        }
         if self.method == "percentile":
             extra["CalibPercentile"] = self.percentile
         if self.method == "minmax" and self.moving_average:
@@ -117,13 +123,21 @@ class Quantiser:
         logger.setLevel(logging.ERROR)  # quantize_static logs advice (pre-processing, opset) on the root logger
         try:
             with contextlib.redirect_stdout(sys.stderr):  # the histogram calibrators print their progress
-                quantize_static(str(self.prepared), str(output), ArrayReader(self.feeds),
-                                quant_format=QuantFormat.QDQ, op_types_to_quantize=list(o.op_types),
-                                per_channel=o.per_channel, reduce_range=o.reduce_range,
-                                activation_type=QUANT_TYPES[o.activation_type],
-                                weight_type=QUANT_TYPES[o.weight_type], nodes_to_exclude=list(exclude),
-                                calibrate_method=METHODS[o.method], extra_options=o.extra_options(),
-                                calibration_cache_path=str(self.cache))
+                quantize_static(
+                    str(self.prepared),
+                    str(output),
+                    ArrayReader(self.feeds),
+                    quant_format=QuantFormat.QDQ,
+                    op_types_to_quantize=list(o.op_types),
+                    per_channel=o.per_channel,
+                    reduce_range=o.reduce_range,
+                    activation_type=QUANT_TYPES[o.activation_type],
+                    weight_type=QUANT_TYPES[o.weight_type],
+                    nodes_to_exclude=list(exclude),
+                    calibrate_method=METHODS[o.method],
+                    extra_options=o.extra_options(),
+                    calibration_cache_path=str(self.cache),
+                )
         finally:
             logger.setLevel(level)
         return Path(output)

@@ -4,6 +4,7 @@ quantisation and gate, and what the file's contract says about them (precision_d
 The pipeline writes and validates the fp32 graph as for any export; this module turns it into the precision
 asked for. Both reduced forms keep float32 inputs and outputs, so the runtime runs them unchanged.
 """
+
 from __future__ import annotations
 
 import tempfile
@@ -33,30 +34,57 @@ def measure_cost(fp32_file: Path, reduced_file: Path, feed: Dict, label: str) ->
     from cgtrack_deploy.benchmarks.environment import load_average
 
     load = load_average()
-    ms = interleaved_timing.median_ms({"fp32": fp32_file, label: reduced_file}, feed, rounds=TIMING_ROUNDS,
-                                      threads=1)
-    return {"threads": 1, "median_ms": ms, "vs_fp32": ms[label] / ms["fp32"], "load_average": [load, load_average()],
-            "cpu": interleaved_timing.cpu_summary()}
+    ms = interleaved_timing.median_ms({"fp32": fp32_file, label: reduced_file}, feed, rounds=TIMING_ROUNDS, threads=1)
+    return {
+        "threads": 1,
+        "median_ms": ms,
+        "vs_fp32": ms[label] / ms["fp32"],
+        "load_average": [load, load_average()],
+        "cpu": interleaved_timing.cpu_summary(),
+    }
 
 
-def int8_step(fp32_file: Path, output: Path, fp32_network, contract: ModelContract, settings: Int8Settings,
-              source: calibration.CalibrationSource, embed: Callable, log: Callable[[str], None],
-              gate: bool = True) -> Optional[Int8Result]:
+def int8_step(
+    fp32_file: Path,
+    output: Path,
+    fp32_network,
+    contract: ModelContract,
+    settings: Int8Settings,
+    source: calibration.CalibrationSource,
+    embed: Callable,
+    log: Callable[[str], None],
+    gate: bool = True,
+) -> Optional[Int8Result]:
     """Calibrate on `source` and quantise `fp32_file` to `output`, with the gate and its fallback (or, gate=False,
     every candidate node quantised and nothing checked); the details go into `contract.precision_details`."""
     feeds = calibration.calibration_pairs(source, settings.calibration_frames, contract, network=fp32_network)
-    details = {"calibration": {"source": source.describe(), "kind": source.kind, "frames": len(feeds),
-                               "method": settings.options.method},
-               "quantisation": {"tool": f"onnxruntime.quantization.quantize_static (onnxruntime "
-                                        f"{onnxruntime.__version__})", **settings.options.to_dict()}}
+    details = {
+        "calibration": {
+            "source": source.describe(),
+            "kind": source.kind,
+            "frames": len(feeds),
+            "method": settings.options.method,
+        },
+        "quantisation": {
+            "tool": f"onnxruntime.quantization.quantize_static (onnxruntime {onnxruntime.__version__})",
+            **settings.options.to_dict(),
+        },
+    }
     result = None
     with tempfile.TemporaryDirectory(prefix="cgtrack-int8-") as workdir:
         if gate:
             clips = gate_clips(settings.gate_clips, settings.gate_frames)
-            result = quantise_gated(fp32_file, output, fp32_network, contract, feeds, clips, settings,
-                                    Path(workdir), embed, log)
-            details.update({"fp32_nodes": list(result.fp32_nodes), "gate": result.figures, "speed": result.speed,
-                            "fallback": {"blocks": result.blocks, "rounds": result.rounds}})
+            result = quantise_gated(
+                fp32_file, output, fp32_network, contract, feeds, clips, settings, Path(workdir), embed, log
+            )
+            details.update(
+                {
+                    "fp32_nodes": list(result.fp32_nodes),
+                    "gate": result.figures,
+                    "speed": result.speed,
+                    "fallback": {"blocks": result.blocks, "rounds": result.rounds},
+                }
+            )
         else:
             log(f"int8: quantising every candidate node, calibrated on {len(feeds)} pairs; no gate")
             Quantiser(fp32_file, Path(workdir), feeds, settings.options).quantise(output)
@@ -70,8 +98,10 @@ def summary_lines(precision: str, details: Dict) -> List[str]:
     lines: List[str] = []
     if precision == "int8":
         cal = details["calibration"]
-        lines.append(f"int8: calibrated on {cal['frames']} pairs from {cal['source']} ({cal['method']}); "
-                     f"{len(details['fp32_nodes'])} node(s) kept in fp32")
+        lines.append(
+            f"int8: calibrated on {cal['frames']} pairs from {cal['source']} ({cal['method']}); "
+            f"{len(details['fp32_nodes'])} node(s) kept in fp32"
+        )
         gate = details["gate"]
         if gate.get("checked") is False:
             lines.append("WARNING: int8 accuracy gate not run (--no-validate): the file's boxes are unproven")
@@ -80,12 +110,16 @@ def summary_lines(precision: str, details: Dict) -> List[str]:
         for block in details.get("fallback", {}).get("blocks", []):
             if "fp32_in_round" in block:
                 cost = block.get("speed_cost")
-                lines.append(f"  fp32 block {block['index']}: {block['nodes']} {'/'.join(block['op_types'])} nodes "
-                             f"{block['first']} .. {block['last']}, harm {block['harm']:.3f} (1 - IoU on probe "
-                             f"crops)" + (f", speed cost x{cost:.2f}" if cost else ""))
+                lines.append(
+                    f"  fp32 block {block['index']}: {block['nodes']} {'/'.join(block['op_types'])} nodes "
+                    f"{block['first']} .. {block['last']}, harm {block['harm']:.3f} (1 - IoU on probe "
+                    f"crops)" + (f", speed cost x{cost:.2f}" if cost else "")
+                )
     if precision == "fp16" and "fp16_initializers" in details:
-        lines.append(f"fp16: {details['fp16_initializers']} weight tensors in fp16, {details['casts']} Casts keep the "
-                     f"inputs and outputs float32")
+        lines.append(
+            f"fp16: {details['fp16_initializers']} weight tensors in fp16, {details['casts']} Casts keep the "
+            f"inputs and outputs float32"
+        )
     if details.get("speed"):
         lines.append(speed_sentence(precision, details["speed"]))
     return lines
@@ -98,7 +132,9 @@ def speed_sentence(precision: str, speed: Dict) -> str:
     half = ", ".join(cpu["fp16_arithmetic"]) or "none"
     verdict = "SLOWER than" if ratio > 1 else "faster than"
     load = speed["load_average"][0]
-    return (f"speed on this machine ({cpu['model']}; int8 dot product: {dot}; fp16 arithmetic: {half}): the "
-            f"{precision} file takes x{ratio:.2f} the fp32 time at 1 thread, {verdict} fp32 here (interleaved "
-            f"medians {', '.join(f'{k} {v:.1f} ms' for k, v in speed['median_ms'].items())}; load average "
-            f"{load[0] if load else '?'} while timing, so the ratio is the figure to read)")
+    return (
+        f"speed on this machine ({cpu['model']}; int8 dot product: {dot}; fp16 arithmetic: {half}): the "
+        f"{precision} file takes x{ratio:.2f} the fp32 time at 1 thread, {verdict} fp32 here (interleaved "
+        f"medians {', '.join(f'{k} {v:.1f} ms' for k, v in speed['median_ms'].items())}; load average "
+        f"{load[0] if load else '?'} while timing, so the ratio is the figure to read)"
+    )

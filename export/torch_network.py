@@ -48,9 +48,13 @@ class _TorchModule:
         return self.contract.outputs_by_role(out.detach().cpu().numpy() for out in outputs)
 
     def describe(self) -> Dict[str, Any]:
-        return {"runtime": self.runtime, "version": torch.__version__, "file": self.source,
-                "threads": self.threads if self.threads is not None else torch.get_num_threads(),
-                "precision": self.contract.precision}
+        return {
+            "runtime": self.runtime,
+            "version": torch.__version__,
+            "file": self.source,
+            "threads": self.threads if self.threads is not None else torch.get_num_threads(),
+            "precision": self.contract.precision,
+        }
 
 
 class PyTorchNetwork(_TorchModule):

@@ -3,6 +3,7 @@
 TorchScript is deprecated upstream (every torch.jit call warns) and `torch.jit.script` fails on LeViT code, so
 this traces; ONNX is the primary format. The traced module returns a tuple in the contract's output order.
 """
+
 from __future__ import annotations
 
 import time
@@ -55,8 +56,15 @@ def load(path: Path) -> Tuple[torch.jit.ScriptModule, ModelContract]:
     return module.eval(), ModelContract.from_json(text, source=str(path))
 
 
-def write(network: torch.nn.Module, example, path: Path, contract: ModelContract, *, simplify: bool,
-          reference: torch.nn.Module) -> dict:
+def write(
+    network: torch.nn.Module,
+    example,
+    path: Path,
+    contract: ModelContract,
+    *,
+    simplify: bool,
+    reference: torch.nn.Module,
+) -> dict:
     """Trace `network` and save it with `contract`; `simplify` and `reference` have no use for TorchScript."""
     t0 = time.perf_counter()
     traced = trace(network, example)

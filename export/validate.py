@@ -12,6 +12,7 @@ the argmax to another cell; that says nothing about the export. Policy:
   2 * atol: a flip between cells i and j needs gap <= e_j - e_i, so a flip with a gap beyond 2 * atol cannot
   come from errors within tolerance.
 """
+
 from __future__ import annotations
 
 import copy
@@ -42,8 +43,14 @@ class Sample:
 def random_samples(n: int, seed: int, tracking: Tracking = Tracking()) -> List[Sample]:
     rng = np.random.default_rng(seed)
     t, s = tracking.template_size, tracking.search_size
-    return [Sample(f"randn#{i}", rng.standard_normal((1, 3, t, t), dtype=np.float32),
-                   rng.standard_normal((1, 3, s, s), dtype=np.float32)) for i in range(n)]
+    return [
+        Sample(
+            f"randn#{i}",
+            rng.standard_normal((1, 3, t, t), dtype=np.float32),
+            rng.standard_normal((1, 3, s, s), dtype=np.float32),
+        )
+        for i in range(n)
+    ]
 
 
 def image_samples(n: int, seed: int, tracking: Tracking = Tracking()) -> List[Sample]:
@@ -66,8 +73,9 @@ def image_samples(n: int, seed: int, tracking: Tracking = Tracking()) -> List[Sa
     return samples
 
 
-def default_samples(tracking: Tracking = Tracking(), seed: int = 0, n_random: int = 3, n_images: int = 2
-                    ) -> List[Sample]:
+def default_samples(
+    tracking: Tracking = Tracking(), seed: int = 0, n_random: int = 3, n_images: int = 2
+) -> List[Sample]:
     return random_samples(n_random, seed, tracking) + image_samples(n_images, seed, tracking)
 
 
@@ -75,8 +83,10 @@ def layout_inputs(sample: Sample, contract: ModelContract):
     """The network's (template, search) for a sample: RGB as is, or what cv2.TrackerVit feeds for the same
     pixels."""
     if contract.channel_order == "BGR":
-        return (opencv_input_from_rgb(sample.template, contract.mean, contract.std),
-                opencv_input_from_rgb(sample.search, contract.mean, contract.std))
+        return (
+            opencv_input_from_rgb(sample.template, contract.mean, contract.std),
+            opencv_input_from_rgb(sample.search, contract.mean, contract.std),
+        )
     return sample.template, sample.search
 
 
@@ -95,8 +105,9 @@ def float64_copy(model: torch.nn.Module) -> Optional[torch.nn.Module]:
         return None
 
 
-def noise_floor(ref: Dict[str, np.ndarray], get_model64: Callable[[], Optional[torch.nn.Module]],
-                sample: Sample) -> Optional[float]:
+def noise_floor(
+    ref: Dict[str, np.ndarray], get_model64: Callable[[], Optional[torch.nn.Module]], sample: Sample
+) -> Optional[float]:
     """Max abs difference of the float32 reference from the float64 one, over all outputs."""
     model64 = get_model64()
     if model64 is None:
@@ -120,9 +131,15 @@ class Parity:
         """The figures stored in the model's metadata."""
         if not self.rows:
             return {"checked": False}
-        out = {"checked": True, "n_inputs": len(self.rows), "atol": self.atol, "box_tol_px": self.box_tol_px,
-               "reference": "unfused PyTorch model, float32, CPU",
-               "inputs": [r["sample"] for r in self.rows], "passed": not self.failures}
+        out = {
+            "checked": True,
+            "n_inputs": len(self.rows),
+            "atol": self.atol,
+            "box_tol_px": self.box_tol_px,
+            "reference": "unfused PyTorch model, float32, CPU",
+            "inputs": [r["sample"] for r in self.rows],
+            "passed": not self.failures,
+        }
         for role in ("score", "offset", "size"):
             out[f"{role}_max_abs"] = max(r[role]["max_abs"] for r in self.rows)
             out[f"{role}_max_rel"] = max(r[role]["max_rel"] for r in self.rows)
@@ -146,8 +163,9 @@ def _errors(got: np.ndarray, ref: np.ndarray) -> dict:
     return {"max_abs": float(diff.max()), "max_rel": float(diff.max() / scale) if scale > 0 else float(diff.max())}
 
 
-def compare_sample(name: str, ref: Dict[str, np.ndarray], got: Dict[str, np.ndarray], atol: float,
-                   box_tol_px: float, search_size: int) -> Tuple[dict, List[str]]:
+def compare_sample(
+    name: str, ref: Dict[str, np.ndarray], got: Dict[str, np.ndarray], atol: float, box_tol_px: float, search_size: int
+) -> Tuple[dict, List[str]]:
     failures = []
     row = {"sample": name, "_ref_score": ref["score"]}
     for role in ("score", "offset", "size"):
@@ -162,8 +180,10 @@ def compare_sample(name: str, ref: Dict[str, np.ndarray], got: Dict[str, np.ndar
     row["top2_gap"] = float(top[0] - top[1])
     row["argmax_agree"] = bool(np.argmax(ref_w) == np.argmax(got_w))
     if not row["argmax_agree"] and row["top2_gap"] > 2 * atol:
-        failures.append(f"{name}: argmax cell {int(np.argmax(got_w))} != reference {int(np.argmax(ref_w))} with a "
-                        f"top-2 gap of {row['top2_gap']:.3g} > 2*atol (not a near-tie)")
+        failures.append(
+            f"{name}: argmax cell {int(np.argmax(got_w))} != reference {int(np.argmax(ref_w))} with a "
+            f"top-2 gap of {row['top2_gap']:.3g} > 2*atol (not a near-tie)"
+        )
     # decode both at the reference's cell: same score map -> same cell; differences come from offset/size
     box_ref, _ = processing.decode(ref["score"], ref["offset"], ref["size"], window)
     box_got, _ = processing.decode(ref["score"], got["offset"], got["size"], window)
@@ -176,8 +196,9 @@ def compare_sample(name: str, ref: Dict[str, np.ndarray], got: Dict[str, np.ndar
     return row, failures
 
 
-def validate(reference: torch.nn.Module, network: Network, samples: List[Sample], atol: float = 1e-4,
-             box_tol_px: float = 0.01) -> Parity:
+def validate(
+    reference: torch.nn.Module, network: Network, samples: List[Sample], atol: float = 1e-4, box_tol_px: float = 0.01
+) -> Parity:
     """Values of `network` (an exported file, loaded) against the unfused PyTorch `reference` on `samples`.
 
     Names, shapes and types were checked when the file was loaded (the runtime refuses a graph that
@@ -189,8 +210,11 @@ def validate(reference: torch.nn.Module, network: Network, samples: List[Sample]
     for sample in samples:
         ref = reference_outputs(reference, sample)
         got = network(*layout_inputs(sample, contract))
-        shape_bad = [f"{role} {list(got[role].shape)} != {list(ref[role].shape)}" for role in ref
-                     if got[role].shape != ref[role].shape]
+        shape_bad = [
+            f"{role} {list(got[role].shape)} != {list(ref[role].shape)}"
+            for role in ref
+            if got[role].shape != ref[role].shape
+        ]
         if shape_bad:
             parity.failures.append(f"{sample.name}: output shapes differ from PyTorch: {'; '.join(shape_bad)}")
             break
@@ -206,22 +230,30 @@ def validate(reference: torch.nn.Module, network: Network, samples: List[Sample]
 
 
 def format_table(parity: Parity) -> str:
-    head = (f"{'input':<18} {'score abs':>10} {'offset abs':>10} {'size abs':>10} {'max rel':>9} "
-            f"{'argmax':>8} {'top2 gap':>9} {'box px':>9} {'torch fp32':>10}")
+    head = (
+        f"{'input':<18} {'score abs':>10} {'offset abs':>10} {'size abs':>10} {'max rel':>9} "
+        f"{'argmax':>8} {'top2 gap':>9} {'box px':>9} {'torch fp32':>10}"
+    )
     lines = [head, "-" * len(head)]
     for r in parity.rows:
         rel = max(r[k]["max_rel"] for k in ("score", "offset", "size"))
         arg = "agree" if r["argmax_agree"] else ("tie-flip" if r["top2_gap"] <= 2 * parity.atol else "FLIP")
-        lines.append(f"{r['sample']:<18} {r['score']['max_abs']:>10.2e} {r['offset']['max_abs']:>10.2e} "
-                     f"{r['size']['max_abs']:>10.2e} {rel:>9.2e} {arg:>8} {r['top2_gap']:>9.2e} {r['box_px']:>9.2e} "
-                     f"{_maybe(r.get('torch_fp32_noise')):>10}")
-    lines.append(f"tolerances: atol {parity.atol:g} per output; box {parity.box_tol_px:g} px in the 256 px search "
-                 f"crop, decoded at the reference's argmax cell; max rel = max abs / max |reference|; torch fp32 = "
-                 f"the float32 reference's own max abs error vs float64, measured only for the first failing input")
+        lines.append(
+            f"{r['sample']:<18} {r['score']['max_abs']:>10.2e} {r['offset']['max_abs']:>10.2e} "
+            f"{r['size']['max_abs']:>10.2e} {rel:>9.2e} {arg:>8} {r['top2_gap']:>9.2e} {r['box_px']:>9.2e} "
+            f"{_maybe(r.get('torch_fp32_noise')):>10}"
+        )
+    lines.append(
+        f"tolerances: atol {parity.atol:g} per output; box {parity.box_tol_px:g} px in the 256 px search "
+        f"crop, decoded at the reference's argmax cell; max rel = max abs / max |reference|; torch fp32 = "
+        f"the float32 reference's own max abs error vs float64, measured only for the first failing input"
+    )
     sensitivity = parity.input_sensitivity()
     if len(parity.rows) > 1 and sensitivity < 10 * parity.atol:
-        lines.append(f"WARNING: the reference's score map changes by only {sensitivity:.2g} between inputs: the "
-                     f"outputs hardly depend on the input, so this check sees little of the input path")
+        lines.append(
+            f"WARNING: the reference's score map changes by only {sensitivity:.2g} between inputs: the "
+            f"outputs hardly depend on the input, so this check sees little of the input path"
+        )
     return "\n".join(lines)
 
 

@@ -1,4 +1,5 @@
 """PyTorch CGTrack (needs torch): the reference every exported model is checked against."""
+
 from .build import RandomWeightsWarning, build_cgtrack
 from .cgtrack import CGTrack
 from .checkpoint import load_checkpoint, save_checkpoint

@@ -1,5 +1,6 @@
 """LeViT attention blocks adapted by HiT to joint search + template tokens (docs/design.md, Backbone), and their
 fused forms on the token image (docs/performance.md, The exported graph)."""
+
 from __future__ import annotations
 
 import copy
@@ -46,7 +47,7 @@ class Attention(_RelativeBias):
         super().__init__()
         self.heads, self.key_dim = heads, key_dim
         self.d = attn_ratio * key_dim
-        self.scale = key_dim ** -0.5
+        self.scale = key_dim**-0.5
         self.qkv = LinearBN(dim, heads * (2 * key_dim + self.d))
         self.proj = nn.Sequential(nn.Hardswish(), LinearBN(self.d * heads, dim, bn_weight_init=0.0))
         points = token_points(search_res, template_res)
@@ -62,7 +63,7 @@ class Attention(_RelativeBias):
         qkv = self.qkv.fuse()
         # The logit scale goes into the query rows of qkv (rows are laid out per head as q | k | v).
         rows = torch.ones(self.heads, 2 * self.key_dim + self.d)
-        rows[:, :self.key_dim] = self.scale
+        rows[:, : self.key_dim] = self.scale
         qkv.weight.mul_(rows.reshape(-1, 1, 1, 1))
         qkv.bias.mul_(rows.reshape(-1))
         return FusedAttention(qkv, self.proj[1].fuse(), self.frozen_bias(), (self.key_dim, self.key_dim, self.d))
@@ -77,7 +78,7 @@ class Subsample(nn.Module):
 
     def forward(self, x):
         b, _, c = x.shape
-        n_search = self.search_res ** 2
+        n_search = self.search_res**2
         s, r = self.stride, self.search_res
         search = x[:, :n_search].reshape(b, r, r, c)[:, ::s, ::s].reshape(b, -1, c)
         t = self.template_res
@@ -86,11 +87,11 @@ class Subsample(nn.Module):
 
     def on_token_image(self, x: torch.Tensor) -> torch.Tensor:
         """The same tokens of a fused model's (B, C, 1, N) token image, in the same order: strided slices of the
-        two grids (onnxruntime runs these several times faster than a Gather of single columns)."""
+        two grids, the selection `Subsample` makes, written as slices rather than a Gather of single columns."""
         b, c = x.shape[:2]
         r, t, s = self.search_res, self.template_res, self.stride
-        search = x[..., :r * r].reshape(b, c, r, r)[..., ::s, ::s]
-        template = x[..., r * r:].reshape(b, c, t, t)[..., ::s, ::s]
+        search = x[..., : r * r].reshape(b, c, r, r)[..., ::s, ::s]
+        template = x[..., r * r :].reshape(b, c, t, t)[..., ::s, ::s]
         return token_image(search, template)
 
 
@@ -101,7 +102,7 @@ class ShrinkAttention(_RelativeBias):
         super().__init__()
         self.heads, self.key_dim = heads, key_dim
         self.d = attn_ratio * key_dim
-        self.scale = key_dim ** -0.5
+        self.scale = key_dim**-0.5
         self.kv = LinearBN(dim_in, heads * (key_dim + self.d))
         self.q = nn.Sequential(Subsample(stride, search_res, template_res), LinearBN(dim_in, heads * key_dim))
         self.proj = nn.Sequential(nn.Hardswish(), LinearBN(self.d * heads, dim_out))
@@ -120,8 +121,9 @@ class ShrinkAttention(_RelativeBias):
         q = self.q[1].fuse()
         q.weight.mul_(self.scale)
         q.bias.mul_(self.scale)
-        return FusedShrinkAttention(self.kv.fuse(), q, self.proj[1].fuse(), self.frozen_bias(),
-                                    (self.key_dim, self.d), copy.deepcopy(self.q[0]))
+        return FusedShrinkAttention(
+            self.kv.fuse(), q, self.proj[1].fuse(), self.frozen_bias(), (self.key_dim, self.d), copy.deepcopy(self.q[0])
+        )
 
 
 # --- fused forms: tokens as a (B, C, 1, N) image, every Linear+BN a 1x1 Conv ------------------------------------
@@ -160,8 +162,7 @@ class FusedAttention(nn.Module):
 class FusedShrinkAttention(nn.Module):
     """ShrinkAttention on the token image: the queries come from the subsampled token grids."""
 
-    def __init__(self, kv: nn.Conv2d, q: nn.Conv2d, proj: nn.Conv2d, bias: torch.Tensor, splits,
-                 subsample: Subsample):
+    def __init__(self, kv: nn.Conv2d, q: nn.Conv2d, proj: nn.Conv2d, bias: torch.Tensor, splits, subsample: Subsample):
         super().__init__()
         self.kv, self.q, self.proj, self.splits, self.subsample = kv, q, proj, list(splits), subsample
         self.heads = bias.shape[0]

@@ -1,4 +1,5 @@
 """Build a CGTrack model: from a checkpoint, or from seeded random weights (with a loud warning)."""
+
 from __future__ import annotations
 
 import math
@@ -17,8 +18,16 @@ class RandomWeightsWarning(UserWarning):
     """The model has seeded random weights: its outputs track nothing."""
 
 
-def build_cgtrack(variant: str = "t", checkpoint: Optional[str] = None, seed: int = 0, fusion: str = "concat_se",
-                  head: str = "eg", eg_ratio: int = 2, quiet: bool = False, calibrate: bool = True) -> CGTrack:
+def build_cgtrack(
+    variant: str = "t",
+    checkpoint: Optional[str] = None,
+    seed: int = 0,
+    fusion: str = "concat_se",
+    head: str = "eg",
+    eg_ratio: int = 2,
+    quiet: bool = False,
+    calibrate: bool = True,
+) -> CGTrack:
     """A CGTrack in eval mode. With no checkpoint the weights are random but reproducible from `seed`, with
     BatchNorm statistics calibrated on synthetic crops and white noise (models/calibrate.py) unless `calibrate`
     is False (counting parameters needs no calibration)."""
@@ -31,13 +40,16 @@ def build_cgtrack(variant: str = "t", checkpoint: Optional[str] = None, seed: in
     model.weights_info = {"source": "random-init", "seed": int(seed)}
     if checkpoint is not None:
         from .checkpoint import load_checkpoint
+
         load_checkpoint(model, checkpoint)
     elif not quiet:
-        warnings.warn(f"CGTrack-{model.variant.name.upper()} has RANDOM weights (seed {seed}): no checkpoint "
-                      f"was given, so its boxes mean nothing. Pass a checkpoint for a model that tracks.",
-                      RandomWeightsWarning, stacklevel=2)
+        warnings.warn(
+            f"CGTrack-{model.variant.name.upper()} has RANDOM weights (seed {seed}): no checkpoint "
+            f"was given, so its boxes mean nothing. Pass a checkpoint for a model that tracks.",
+            RandomWeightsWarning,
+            stacklevel=2,
+        )
     return model.eval()
-
 
 
 @torch.no_grad()

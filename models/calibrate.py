@@ -13,6 +13,7 @@ resize plausibly: it rescales each head branch's last conv so its pre-activation
 spread (scores over about (0.05, 0.95), offsets within about a cell, sizes around a quarter of the crop). It
 amplifies the head's sensitivity, so float32 rounding on white-noise input grows to ~1e-1: not a default.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -62,8 +63,12 @@ def calibrate_norms(model: nn.Module, template: torch.Tensor, search: torch.Tens
 @torch.no_grad()
 def calibrate_head_outputs(model: nn.Module, template: torch.Tensor, search: torch.Tensor) -> None:
     captured = {}
-    hooks = [model.head.branches[role][-1].register_forward_hook(
-        lambda m, i, o, role=role: captured.__setitem__(role, o.detach().clone())) for role in OUTPUT_ROLES]
+    hooks = [
+        model.head.branches[role][-1].register_forward_hook(
+            lambda m, i, o, role=role: captured.__setitem__(role, o.detach().clone())
+        )
+        for role in OUTPUT_ROLES
+    ]
     try:
         model(template, search)
     finally:

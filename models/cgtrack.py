@@ -1,4 +1,5 @@
 """CGTrack: LeViT backbone -> HFC -> reduce conv -> LGCH (docs/design.md, Architecture)."""
+
 from __future__ import annotations
 
 from torch import nn

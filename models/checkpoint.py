@@ -3,6 +3,7 @@
 Loading never runs code: pickles go through `torch.load(weights_only=True)`, which refuses anything but tensors
 and plain containers.
 """
+
 from __future__ import annotations
 
 import os
@@ -40,8 +41,10 @@ class LoadReport:
     unexpected: List[str] = field(default_factory=list)  # checkpoint weights the model does not have
 
     def summary(self) -> str:
-        return (f"{self.path} ({self.kind}): loaded {len(self.loaded)} tensors, {len(self.missing)} not "
-                f"initialised, {len(self.unexpected)} unused")
+        return (
+            f"{self.path} ({self.kind}): loaded {len(self.loaded)} tensors, {len(self.missing)} not "
+            f"initialised, {len(self.unexpected)} unused"
+        )
 
 
 def _names(keys, what: str) -> str:
@@ -61,15 +64,24 @@ def unpickling_refusal(path, error: Exception) -> str:
     text = str(error)
     named = re.search(r"GLOBAL\s+([\w.]+)", text)
     if named:
-        return (f"checkpoint {path}: refused: it references the Python object {named.group(1)}, which the safe "
-                f"loader does not allow because loading it could run code (nothing in it was run); only tensors "
-                f"and plain containers are loaded")
+        return (
+            f"checkpoint {path}: refused: it references the Python object {named.group(1)}, which the safe "
+            f"loader does not allow because loading it could run code (nothing in it was run); only tensors "
+            f"and plain containers are loaded"
+        )
     operand = re.search(r"[Uu]nsupported operand (\d+)", text)
     said = re.search(r"WeightsUnpickler error:\s*([^\n]+)", text)
-    detail = (f"pickle instruction {operand.group(1)}" if operand else
-              f"'{said.group(1).strip()[:120]}'" if said else "a part it cannot read")
-    return (f"checkpoint {path}: not a readable PyTorch checkpoint: the safe loader stops at {detail} (a damaged "
-            f"file, or a pickle not written by torch.save); nothing in it was run")
+    detail = (
+        f"pickle instruction {operand.group(1)}"
+        if operand
+        else f"'{said.group(1).strip()[:120]}'"
+        if said
+        else "a part it cannot read"
+    )
+    return (
+        f"checkpoint {path}: not a readable PyTorch checkpoint: the safe loader stops at {detail} (a damaged "
+        f"file, or a pickle not written by torch.save); nothing in it was run"
+    )
 
 
 def read_checkpoint(path: str) -> Tuple[Dict[str, torch.Tensor], dict, str]:
@@ -79,6 +91,7 @@ def read_checkpoint(path: str) -> Tuple[Dict[str, torch.Tensor], dict, str]:
         raise CheckpointError(f"checkpoint {path}: no such file")
     if p.suffix == ".safetensors":
         from safetensors.torch import load_file
+
         try:
             return load_file(str(p)), {}, "state-dict"
         except Exception as e:  # safetensors raises its own SafetensorError for any malformed file
@@ -88,15 +101,18 @@ def read_checkpoint(path: str) -> Tuple[Dict[str, torch.Tensor], dict, str]:
     except pickle.UnpicklingError as e:
         raise CheckpointError(unpickling_refusal(path, e)) from None
     except Exception as e:  # torch.load raises many types on corrupt files (RuntimeError, EOFError, IndexError...)
-        raise CheckpointError(f"checkpoint {path}: not a readable PyTorch checkpoint "
-                              f"({str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__})") from None
+        raise CheckpointError(
+            f"checkpoint {path}: not a readable PyTorch checkpoint "
+            f"({str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__})"
+        ) from None
     if not isinstance(obj, dict):
         raise CheckpointError(f"checkpoint {path}: holds a {type(obj).__name__}, expected a dict of tensors")
     if obj.get("format") == FORMAT:
         for key in ("model", "config"):
             if key in obj and not isinstance(obj[key], dict):
-                raise CheckpointError(f"checkpoint {path}: entry {key!r} is a {type(obj[key]).__name__}, "
-                                      f"expected a dict")
+                raise CheckpointError(
+                    f"checkpoint {path}: entry {key!r} is a {type(obj[key]).__name__}, expected a dict"
+                )
         return obj.get("model", {}), obj, FORMAT
     if "net" in obj and isinstance(obj["net"], dict):
         return obj["net"], obj, "hit"
@@ -111,7 +127,7 @@ def _clean(state: dict, path: str) -> Dict[str, torch.Tensor]:
     for k, v in state.items():
         if not isinstance(v, torch.Tensor):
             raise CheckpointError(f"checkpoint {path}: entry {k!r} is a {type(v).__name__}, not a tensor")
-        tensors[k[len("module."):] if k.startswith("module.") else k] = v
+        tensors[k[len("module.") :] if k.startswith("module.") else k] = v
     return tensors
 
 
@@ -124,58 +140,91 @@ def load_checkpoint(model: nn.Module, path: str) -> LoadReport:
     if kind == FORMAT and meta.get("config") and config and meta["config"] != config:
         diff = {k: (meta["config"].get(k), v) for k, v in config.items() if meta["config"].get(k) != v}
         field_name, (theirs, ours) = next(iter(diff.items()))
-        raise CheckpointError(f"checkpoint {path}: {field_name}={theirs!r} in the checkpoint but the model "
-                              f"has {field_name}={ours!r}")
+        raise CheckpointError(
+            f"checkpoint {path}: {field_name}={theirs!r} in the checkpoint but the model has {field_name}={ours!r}"
+        )
     # The model's own buffers that are derived (bias index maps) are accepted but never required.
     own = model.state_dict()
     derived = {k for k in own if k.endswith("attention_bias_idxs") or k.endswith("num_batches_tracked")}
-    mismatched = [(k, tuple(v.shape), tuple(own[k].shape)) for k, v in state.items()
-                  if k in own and tuple(v.shape) != tuple(own[k].shape)]
+    mismatched = [
+        (k, tuple(v.shape), tuple(own[k].shape))
+        for k, v in state.items()
+        if k in own and tuple(v.shape) != tuple(own[k].shape)
+    ]
     if mismatched:
-        shown = "; ".join(f"{k} is {'x'.join(map(str, a)) or 'scalar'} in the checkpoint, "
-                          f"{'x'.join(map(str, b)) or 'scalar'} in the model" for k, a, b in mismatched[:SHOW])
+        shown = "; ".join(
+            f"{k} is {'x'.join(map(str, a)) or 'scalar'} in the checkpoint, "
+            f"{'x'.join(map(str, b)) or 'scalar'} in the model"
+            for k, a, b in mismatched[:SHOW]
+        )
         more = f" (and {len(mismatched) - SHOW} more)" if len(mismatched) > SHOW else ""
         variant = getattr(getattr(model, "variant", None), "name", "?").upper()
-        raise CheckpointError(f"checkpoint {path} does not fit CGTrack-{variant}: {shown}{more}; "
-                              f"is it a checkpoint of another variant?")
+        raise CheckpointError(
+            f"checkpoint {path} does not fit CGTrack-{variant}: {shown}{more}; is it a checkpoint of another variant?"
+        )
     report = LoadReport(path=path, kind=kind, sha256=file_sha256(path))
     report.loaded = [k for k in state if k in own]
     report.unexpected = [k for k in state if k not in own]
     report.missing = [k for k in own if k not in state and k not in derived]
     if not report.loaded:
-        raise CheckpointError(f"checkpoint {path}: none of its {len(state)} tensors match the model's names "
-                              f"(first: {', '.join(list(state)[:3]) or 'none'})")
+        raise CheckpointError(
+            f"checkpoint {path}: none of its {len(state)} tensors match the model's names "
+            f"(first: {', '.join(list(state)[:3]) or 'none'})"
+        )
     non_finite = [k for k in report.loaded if state[k].is_floating_point() and not torch.isfinite(state[k]).all()]
     if non_finite:
         first = state[non_finite[0]]
-        raise CheckpointError(f"checkpoint {path}: {len(non_finite)} tensor(s) hold NaN or infinite values, so the "
-                              f"model would output NaN ({non_finite[0]}: {int((~torch.isfinite(first)).sum())} of "
-                              f"{first.numel()}); " + _names(non_finite, "tensors"))
+        raise CheckpointError(
+            f"checkpoint {path}: {len(non_finite)} tensor(s) hold NaN or infinite values, so the "
+            f"model would output NaN ({non_finite[0]}: {int((~torch.isfinite(first)).sum())} of "
+            f"{first.numel()}); " + _names(non_finite, "tensors")
+        )
     if kind == "hit":
         lost = [k for k in report.missing if k.startswith(BACKBONE_PREFIX)]
         if lost:
-            raise CheckpointError(f"checkpoint {path}: HiT checkpoint lacks backbone weights; " +
-                                  _names(lost, "missing"))
+            raise CheckpointError(
+                f"checkpoint {path}: HiT checkpoint lacks backbone weights; " + _names(lost, "missing")
+            )
     if kind == FORMAT and (report.missing or report.unexpected):
-        raise CheckpointError(f"checkpoint {path}: does not match the model; " +
-                              "; ".join(_names(keys, what) for keys, what in
-                                        ((report.missing, "missing"), (report.unexpected, "unexpected")) if keys))
+        raise CheckpointError(
+            f"checkpoint {path}: does not match the model; "
+            + "; ".join(
+                _names(keys, what)
+                for keys, what in ((report.missing, "missing"), (report.unexpected, "unexpected"))
+                if keys
+            )
+        )
     model.load_state_dict({k: state[k] for k in report.loaded}, strict=False)
     if report.missing or report.unexpected:
-        parts = [_names(keys, what) for keys, what in ((report.missing, "not initialised by the checkpoint (random)"),
-                                                        (report.unexpected, "unused checkpoint weights"))
-                 if keys]
+        parts = [
+            _names(keys, what)
+            for keys, what in (
+                (report.missing, "not initialised by the checkpoint (random)"),
+                (report.unexpected, "unused checkpoint weights"),
+            )
+            if keys
+        ]
         warnings.warn(f"checkpoint {path} ({kind}): " + "; ".join(parts), CheckpointKeysWarning, stacklevel=2)
-    model.weights_info = {"source": os.path.abspath(path), "sha256": report.sha256, "kind": kind,
-                          "not_initialised": len(report.missing), "unused": len(report.unexpected)}
+    model.weights_info = {
+        "source": os.path.abspath(path),
+        "sha256": report.sha256,
+        "kind": kind,
+        "not_initialised": len(report.missing),
+        "unused": len(report.unexpected),
+    }
     return report
 
 
 def save_checkpoint(model: nn.Module, path: str, **extra) -> str:
     """Write this project's checkpoint format atomically; `extra` entries (e.g. optimiser state) ride along."""
     path = str(path)
-    payload = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": dict(model.config),
-               "model": model.state_dict(), **extra}
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "config": dict(model.config),
+        "model": model.state_dict(),
+        **extra,
+    }
     save_torch_atomic(payload, path)
     return path
 

@@ -1,10 +1,10 @@
 """Parameter and MAC counts in the paper's conventions (docs/design.md, Counts)."""
+
 from __future__ import annotations
 
 import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
-
 
 BIAS_TABLE = "attention_biases"
 

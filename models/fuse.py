@@ -3,6 +3,7 @@
 A module with a `fuse()` method returns its own fused replacement (built from its weights, fused children
 included); any other module is kept and its children fused in place.
 """
+
 from __future__ import annotations
 
 import copy

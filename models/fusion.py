@@ -1,4 +1,5 @@
 """Hierarchical Feature Cascade (HFC) and the paper's ablation fusions (docs/design.md, HFC)."""
+
 from __future__ import annotations
 
 import torch

@@ -1,4 +1,6 @@
-"""Lightweight Gated Center Head (LGCH) of Efficient Gating blocks, and the plain CBR ablation (docs/design.md, Head)."""
+"""Lightweight Gated Center Head (LGCH) of Efficient Gating blocks, and the plain CBR ablation
+(docs/design.md, Head)."""
+
 from __future__ import annotations
 
 import copy
@@ -49,8 +51,9 @@ def _conv_from(weight: torch.Tensor, bias: torch.Tensor, like: nn.Conv2d, groups
     """A Conv2d with `like`'s kernel, stride and padding holding `weight` and `bias` (`groups` as given or
     `like`'s); its input channel count follows from the weight's shape."""
     groups = like.groups if groups is None else groups
-    conv = nn.Conv2d(weight.shape[1] * groups, weight.shape[0], like.kernel_size, like.stride, like.padding,
-                     groups=groups)
+    conv = nn.Conv2d(
+        weight.shape[1] * groups, weight.shape[0], like.kernel_size, like.stride, like.padding, groups=groups
+    )
     conv.weight.copy_(weight)
     conv.bias.copy_(bias)
     return conv
@@ -109,7 +112,7 @@ class SharedEGHead(nn.Module):
         weight = torch.zeros(sum(o.out_channels for o in outs), len(outs) * c_in, 1, 1)
         row = 0
         for i, out in enumerate(outs):
-            weight[row:row + out.out_channels, i * c_in:(i + 1) * c_in] = out.weight
+            weight[row : row + out.out_channels, i * c_in : (i + 1) * c_in] = out.weight
             row += out.out_channels
         self.out = _conv_from(weight, torch.cat([o.bias for o in outs]), outs[0])
         self.splits = [o.out_channels for o in outs]

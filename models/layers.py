@@ -1,4 +1,5 @@
 """Conv/Linear + BatchNorm pairs with HiT/LeViT state-dict names (`c`, `bn`) and a `fuse()` each."""
+
 from __future__ import annotations
 
 import torch

@@ -4,6 +4,7 @@ Module names follow HiT (`backbone.body.patch_embed.*`, `backbone.body.blocks.*`
 The unfused model carries tokens as (B, N, C); its fused form (`LeViT.fuse`) carries them as a (B, C, 1, N) token
 image, the layout in which every Linear is a 1x1 Conv and no activation is transposed (docs/performance.md).
 """
+
 from __future__ import annotations
 
 import copy
@@ -63,8 +64,11 @@ class LeViT(nn.Module):
         for stage, (dim, heads, depth) in enumerate(zip(v.embed_dim, v.num_heads, v.depth)):
             if stage > 0:
                 dim_in = v.embed_dim[stage - 1]
-                blocks.append(ShrinkAttention(dim_in, dim, v.key_dim, dim_in // v.key_dim, SHRINK_ATTN_RATIO,
-                                              SHRINK_STRIDE, rx, rz))
+                blocks.append(
+                    ShrinkAttention(
+                        dim_in, dim, v.key_dim, dim_in // v.key_dim, SHRINK_ATTN_RATIO, SHRINK_STRIDE, rx, rz
+                    )
+                )
                 rx, rz = (rx - 1) // SHRINK_STRIDE + 1, (rz - 1) // SHRINK_STRIDE + 1
                 blocks.append(Residual(mlp(dim, dim * v.mlp_ratio), v.drop_path))
             for _ in range(depth):
@@ -84,7 +88,7 @@ class LeViT(nn.Module):
             x = block(x)
             if i in self.stage_ends:
                 r = self.search_res[len(maps)]
-                search_tokens = x[:, :r * r]
+                search_tokens = x[:, : r * r]
                 maps.append(search_tokens.transpose(1, 2).reshape(x.shape[0], -1, r, r))
         return maps  # [M_shallow 16x16, M_mid 8x8, M_deep 4x4]
 
@@ -109,7 +113,7 @@ class FusedLeViT(nn.Module):
             x = block(x)
             if i in self.stage_ends:
                 r = self.search_res[len(maps)]
-                maps.append(x[..., :r * r].reshape(x.shape[0], -1, r, r))
+                maps.append(x[..., : r * r].reshape(x.shape[0], -1, r, r))
         return maps
 
 

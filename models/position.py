@@ -4,6 +4,7 @@ Search token (r, c) sits at grid point (r, c); template token (r, c) at (Rx + r,
 pair gets the index of its (|d_row|, |d_col|) offset, numbered in order of first appearance (LeViT's scheme,
 which fixes the column order of HiT's `attention_biases` tables).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -14,8 +15,9 @@ import torch
 def token_points(search_res: int, template_res: int, stride: int = 1):
     """Grid points of the search tokens then the template tokens, subsampled by `stride` from index 0."""
     search = [(r, c) for r, c in itertools.product(range(0, search_res, stride), repeat=2)]
-    template = [(search_res + r, search_res + c) for r, c in itertools.product(range(0, template_res, stride),
-                                                                              repeat=2)]
+    template = [
+        (search_res + r, search_res + c) for r, c in itertools.product(range(0, template_res, stride), repeat=2)
+    ]
     return search + template
 
 

@@ -7,6 +7,7 @@ the source (tests/helpers/torch_imports.py), so no test file states it. Such a t
 (`-m "not torch"` runs the rest), and where a package it needs cannot be imported it is skipped: a whole module
 at collection, before its imports run, or a single test whose fixtures or body need one.
 """
+
 from __future__ import annotations
 
 from pathlib import Path

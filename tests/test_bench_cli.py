@@ -1,6 +1,7 @@
 """cgtrack-bench end to end on the hand-built red-blob ONNX (onnxruntime and OpenVINO on the same file, and a
 precision sibling), tiny runs; and its handling of bad input and faults: one-line errors, non-zero exit, no
 traceback, nothing measured before a bad output path is refused, the table kept when a report cannot be written."""
+
 from __future__ import annotations
 
 import errno
@@ -19,8 +20,21 @@ from cgtrack_deploy.benchmarks.environment import usable_cpus
 from cgtrack_deploy.onnx_file import op_counts
 from helpers.cli import run_cli
 
-SMALL = ["--runs", "3", "--warmup", "1", "--rounds", "2", "--parity-inputs", "2", "--tracker-frames", "3",
-         "--gemm-size", "512", "--quiet"]
+SMALL = [
+    "--runs",
+    "3",
+    "--warmup",
+    "1",
+    "--rounds",
+    "2",
+    "--parity-inputs",
+    "2",
+    "--tracker-frames",
+    "3",
+    "--gemm-size",
+    "512",
+    "--quiet",
+]
 
 
 def markdown_tables(md: str) -> list:
@@ -40,8 +54,25 @@ def red_run(red_onnx, tmp_path_factory):
     out = tmp_path_factory.mktemp("bench_red")
     notes = out / "notes.md"
     notes.write_text("## Closing note\n\nA test note.\n")
-    result = run_cli(main, ["--model", red_onnx, "--backends", "onnx,openvino", "--threads", "1,2", *SMALL,
-                            "--json", out / "r.json", "--markdown", out / "r.md", "--notes", notes, "--profile"])
+    result = run_cli(
+        main,
+        [
+            "--model",
+            red_onnx,
+            "--backends",
+            "onnx,openvino",
+            "--threads",
+            "1,2",
+            *SMALL,
+            "--json",
+            out / "r.json",
+            "--markdown",
+            out / "r.md",
+            "--notes",
+            notes,
+            "--profile",
+        ],
+    )
     return result, out
 
 
@@ -52,15 +83,25 @@ def test_red_model_run_times_both_runtimes_on_the_same_file(red_run, red_onnx):
     assert set(data) >= {"environment", "settings", "variants", "targets", "wall_time_s"}
     cpu = data["environment"]["cpu"]
     assert cpu["model"] and set(cpu["clock"]) == {"nominal_ghz", "current_mhz", "max_mhz"}
-    assert set(cpu["features"]["has"]) | set(cpu["features"]["lacks"]) >= {"avx2", "avx512_vnni", "amx_int8"} or \
-        cpu["features"]["isa"] == "arm"
+    assert (
+        set(cpu["features"]["has"]) | set(cpu["features"]["lacks"]) >= {"avx2", "avx512_vnni", "amx_int8"}
+        or cpu["features"]["isa"] == "arm"
+    )
     variant = data["variants"]["t"]
     assert variant["model"]["source"] == "given"
-    assert variant["model"]["files"] == [{"path": str(red_onnx), "precision": "fp32", "bytes": red_onnx.stat().st_size,
-                                          "opset": 17, "layout": "default", "precision_details": {}}]
+    assert variant["model"]["files"] == [
+        {
+            "path": str(red_onnx),
+            "precision": "fp32",
+            "bytes": red_onnx.stat().st_size,
+            "opset": 17,
+            "layout": "default",
+            "precision_details": {},
+        }
+    ]
     for n, run in variant["threads"].items():
         assert set(run["backends"]) == {"onnxruntime fp32", "openvino fp32"}
-        for label, res in run["backends"].items():
+        for res in run["backends"].values():
             lat = res["latency"]
             assert lat["runs"] == 3 and len(res["times_ms"]) == 3
             assert 0 < lat["p50_ms"] <= lat["p90_ms"] <= lat["p99_ms"]
@@ -83,20 +124,32 @@ def test_red_model_run_times_both_runtimes_on_the_same_file(red_run, red_onnx):
         assert {"Mul", "Sigmoid", "AveragePool"} <= {o["op"] for o in prof["ops"]}  # ops of the red detector
     items = {i["name"]: i for i in data["targets"]["items"]}
     assert items["speedup_vs_eager"]["met"] is None and "not measured" in items["speedup_vs_eager"]["gap"]
-    p50 = {n: {label: r["latency"]["p50_ms"] for label, r in run["backends"].items()}
-           for n, run in variant["threads"].items()}
+    p50 = {
+        n: {label: r["latency"]["p50_ms"] for label, r in run["backends"].items()}
+        for n, run in variant["threads"].items()
+    }
     assert items["speed_vs_openvino"]["measured"] == pytest.approx(
-        p50["2"]["openvino fp32"] / p50["2"]["onnxruntime fp32"], rel=1e-3)
+        p50["2"]["openvino fp32"] / p50["2"]["onnxruntime fp32"], rel=1e-3
+    )
     assert items["thread_scaling"]["measured"] == pytest.approx(
-        p50["1"]["onnxruntime fp32"] / p50["2"]["onnxruntime fp32"], rel=1e-3)
+        p50["1"]["onnxruntime fp32"] / p50["2"]["onnxruntime fp32"], rel=1e-3
+    )
 
 
 def test_red_model_run_markdown_and_terminal_table(red_run):
     result, out = red_run
     md = (out / "r.md").read_text()
-    for heading in ("## Summary", "## Environment", "## Models", "## Latency and parity", "## Tracker end-to-end",
-                    "## Where onnxruntime spends its time", "## GEMM peaks and machine load", "## Targets (CGTrack-T)",
-                    "## Closing note"):
+    for heading in (
+        "## Summary",
+        "## Environment",
+        "## Models",
+        "## Latency and parity",
+        "## Tracker end-to-end",
+        "## Where onnxruntime spends its time",
+        "## GEMM peaks and machine load",
+        "## Targets (CGTrack-T)",
+        "## Closing note",
+    ):
         assert heading in md
     assert "- Machine: " in md and "clock" in md and "lacks" in md
     assert "openvino fp32 (as opened at 1 thread(s)):" in md and "INFERENCE_PRECISION_HINT=f32" in md
@@ -120,15 +173,32 @@ def red_int8(tmp_path):
     from helpers.red_model import build_red_detector
 
     path = tmp_path / "red_int8.onnx"
-    contract = ModelContract.for_variant(get_variant("t"), opset=17, precision="int8",
-                                         weights={"source": "hand-built red-blob detector (tests)"})
+    contract = ModelContract.for_variant(
+        get_variant("t"), opset=17, precision="int8", weights={"source": "hand-built red-blob detector (tests)"}
+    )
     build_red_detector(path, contract=contract)
     return path
 
 
 def test_precision_siblings_are_timed_side_by_side(red_onnx, red_int8, tmp_path):
-    result = run_cli(main, ["--model", red_onnx, "--model", red_int8, "--backends", "onnxruntime", "--threads", "1",
-                            *SMALL, "--json", tmp_path / "p.json", "--markdown", tmp_path / "p.md"])
+    result = run_cli(
+        main,
+        [
+            "--model",
+            red_onnx,
+            "--model",
+            red_int8,
+            "--backends",
+            "onnxruntime",
+            "--threads",
+            "1",
+            *SMALL,
+            "--json",
+            tmp_path / "p.json",
+            "--markdown",
+            tmp_path / "p.md",
+        ],
+    )
     assert result.exit_code == 0, result.output
     data = json.loads((tmp_path / "p.json").read_text())
     run = data["variants"]["t"]["threads"]["1"]
@@ -151,6 +221,39 @@ def test_precision_siblings_are_timed_side_by_side(red_onnx, red_int8, tmp_path)
     assert verdict in line and f"{int8['speed_vs_fp32']:.2f}x fp32 at 1 thread(s)" in line
 
 
+def moved_self_test(src, dst):
+    """A copy of `src` whose recorded self-test boxes are 5 px off: the file fails its self-test under every
+    runtime, as a file does under a runtime that computes its graph differently."""
+    from helpers.hostile import edit_field
+
+    def move(spec):
+        steps = [{"box": [v + 5.0 for v in step["box"]], "score": step["score"]} for step in spec["steps"]]
+        return {**spec, "steps": steps}
+
+    return edit_field(src, dst, "self_test", move)
+
+
+def test_a_backend_whose_self_test_fails_is_reported_not_timed(red_onnx, red_int8, tmp_path):
+    bad_int8 = moved_self_test(red_int8, tmp_path / "int8.onnx")
+    args = ["--model", red_onnx, "--model", bad_int8, "--backends", "onnxruntime", "--threads", "1", *SMALL]
+    result = run_cli(main, args + ["--json", tmp_path / "p.json", "--markdown", tmp_path / "p.md"])
+    assert result.exit_code == 0, result.output
+    run = json.loads((tmp_path / "p.json").read_text())["variants"]["t"]["threads"]["1"]
+    assert set(run["backends"]) == set(run["tracker"]) == {"onnxruntime fp32"}
+    assert "self-test failed" in run["refused"]["onnxruntime int8"]
+    line = next(line for line in (tmp_path / "p.md").read_text().splitlines() if "int8 at 1 thread(s)" in line)
+    assert "not timed" in line and "under onnxruntime" in line
+
+
+def test_nothing_left_to_time_is_an_error(red_onnx, tmp_path):
+    bad = moved_self_test(red_onnx, tmp_path / "bad.onnx")
+    result = run_cli(main, ["--model", bad, "--backends", "onnx,openvino", "--threads", "1", *SMALL])
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    message = result.stderr.strip().splitlines()[-1]
+    assert "no backend to time, every one was refused" in message
+    assert "under openvino" in message and "or openvino computes this graph differently" in message
+
+
 def test_report_write_failure_keeps_the_table_and_names_the_file(red_onnx, tmp_path, monkeypatch):
     import cgtrack_deploy.atomic as atomic
 
@@ -159,13 +262,29 @@ def test_report_write_failure_keeps_the_table_and_names_the_file(red_onnx, tmp_p
 
     monkeypatch.setattr(atomic, "write_json_atomic", disk_full)
     threads = usable_cpus() + 1
-    result = run_cli(main, ["--model", red_onnx, "--backends", "onnxruntime", "--threads", threads, *SMALL,
-                            "--json", tmp_path / "r.json", "--markdown", tmp_path / "r.md"])
+    result = run_cli(
+        main,
+        [
+            "--model",
+            red_onnx,
+            "--backends",
+            "onnxruntime",
+            "--threads",
+            threads,
+            *SMALL,
+            "--json",
+            tmp_path / "r.json",
+            "--markdown",
+            tmp_path / "r.md",
+        ],
+    )
     assert result.exit_code == 1
     assert "onnxruntime fp32" in result.stdout and "p50 ms" in result.stdout  # the measured table
     errors = [line for line in result.stderr.splitlines() if "error" in line]
-    assert errors == [f"cgtrack-bench: error: {tmp_path / 'r.json'}: cannot write it: No space left on device (the "
-                      f"disk is full); nothing was written; the measured table is printed above"]
+    assert errors == [
+        f"cgtrack-bench: error: {tmp_path / 'r.json'}: cannot write it: No space left on device (the "
+        f"disk is full); nothing was written; the measured table is printed above"
+    ]
     assert f"warning: --threads {threads} is more than the {threads - 1} usable cores" in result.stderr
     assert (tmp_path / "r.md").read_text().startswith("# cgtrack-bench report")  # the other report is written
     assert sorted(os.listdir(tmp_path)) == ["r.md"]
@@ -174,10 +293,31 @@ def test_report_write_failure_keeps_the_table_and_names_the_file(red_onnx, tmp_p
 def test_sigterm_ends_the_workers_and_leaves_no_temporary_files(red_onnx, tmp_path):
     marker = uuid.uuid4().hex
     env = dict(os.environ, TMPDIR=str(tmp_path), CGTRACK_TEST_MARKER=marker)
-    proc = subprocess.Popen([sys.executable, "-m", "cgtrack_deploy.benchmarks.cli", "--model", str(red_onnx),
-                             "--backends", "onnxruntime", "--threads", "1", "--runs", "100000", "--rounds", "1",
-                             "--warmup", "0", "--gemm-size", "512"], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cgtrack_deploy.benchmarks.cli",
+            "--model",
+            str(red_onnx),
+            "--backends",
+            "onnxruntime",
+            "--threads",
+            "1",
+            "--runs",
+            "100000",
+            "--rounds",
+            "1",
+            "--warmup",
+            "0",
+            "--gemm-size",
+            "512",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 120
     while not _processes_with(marker, exclude=proc.pid) and time.time() < deadline:
         time.sleep(0.2)
@@ -207,16 +347,22 @@ def _processes_with(marker: str, exclude: int = -1) -> list:
     return found
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--threads", "0"], "--threads=0: thread counts must be >= 1"),
-    (["--threads", "two"], "not a comma-separated list of integers"),
-    (["--variant", "x"], "choose from t, s, b"),
-    (["--backends", "onnx,tensorrt"], "choose from onnxruntime, openvino, torchscript, pytorch, onnx (= onnxruntime)"),
-    (["--precision", "int4"], "choose from fp32, fp16, int8"),
-    (["--runs", "0"], "--runs=0: must be at least 1"),
-    (["--runs-for", "b=many"], "expected VARIANT=RUNS"),
-    (["--gemm-size", "511"], "--gemm-size=511: below 512 a matmul is too short to measure a GEMM peak"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--threads", "0"], "--threads=0: thread counts must be >= 1"),
+        (["--threads", "two"], "not a comma-separated list of integers"),
+        (["--variant", "x"], "choose from t, s, b"),
+        (
+            ["--backends", "onnx,tensorrt"],
+            "choose from onnxruntime, openvino, torchscript, pytorch, onnx (= onnxruntime)",
+        ),
+        (["--precision", "int4"], "choose from fp32, fp16, int8"),
+        (["--runs", "0"], "--runs=0: must be at least 1"),
+        (["--runs-for", "b=many"], "expected VARIANT=RUNS"),
+        (["--gemm-size", "511"], "--gemm-size=511: below 512 a matmul is too short to measure a GEMM peak"),
+    ],
+)
 def test_bad_options_fail_with_one_line(args, message, tmp_path):
     result = run_cli(main, [*args, "--json", tmp_path / "r.json", "--quiet"])
     assert result.exit_code != 0
@@ -234,19 +380,25 @@ def test_notes_must_be_utf8(red_onnx, tmp_path):
     assert len(result.stderr.strip().splitlines()) == 1 and "GEMM" not in result.output
 
 
-@pytest.mark.parametrize("make_args, message", [
-    (lambda red, tmp: ["--model", tmp / "nope.onnx", "--backends", "onnx"], "nope.onnx: model file not found"),
-    (lambda red, tmp: ["--model", red, "--variant", "b", "--backends", "onnx"], "cgtrack.variant='t', but --variant b"),
-    (lambda red, tmp: ["--model", red, "--variant", "all"], "--model files are one variant"),
-    (lambda red, tmp: ["--model", red, "--backends", "torch,onnx"], "pass that file as --checkpoint"),
-    (lambda red, tmp: ["--model", red, "--backends", "torchscript"], "the bench writes one when it exports"),
-    (lambda red, tmp: ["--model", red, "--model", red, "--backends", "onnx"], "are both fp32"),
-    (lambda red, tmp: ["--model", red, "--precision", "int8"], "each --model file's contract says its precision"),
-    (lambda red, tmp: ["--model", red, "--backends", "onnx", "--markdown", tmp / "no" / "r.md"], "does not exist"),
-    (lambda red, tmp: ["--model", red, "--backends", "onnx", "--json", tmp], "is a directory"),
-    (lambda red, tmp: ["--model", red, "--backends", "onnx", "--json", red], "refusing"),
-    (lambda red, tmp: ["--model", red, "--json", tmp / "r", "--markdown", tmp / "r"], "are the same file"),
-])
+@pytest.mark.parametrize(
+    "make_args, message",
+    [
+        (lambda red, tmp: ["--model", tmp / "nope.onnx", "--backends", "onnx"], "nope.onnx: model file not found"),
+        (
+            lambda red, tmp: ["--model", red, "--variant", "b", "--backends", "onnx"],
+            "cgtrack.variant='t', but --variant b",
+        ),
+        (lambda red, tmp: ["--model", red, "--variant", "all"], "--model files are one variant"),
+        (lambda red, tmp: ["--model", red, "--backends", "torch,onnx"], "pass that file as --checkpoint"),
+        (lambda red, tmp: ["--model", red, "--backends", "torchscript"], "the bench writes one when it exports"),
+        (lambda red, tmp: ["--model", red, "--model", red, "--backends", "onnx"], "are both fp32"),
+        (lambda red, tmp: ["--model", red, "--precision", "int8"], "each --model file's contract says its precision"),
+        (lambda red, tmp: ["--model", red, "--backends", "onnx", "--markdown", tmp / "no" / "r.md"], "does not exist"),
+        (lambda red, tmp: ["--model", red, "--backends", "onnx", "--json", tmp], "is a directory"),
+        (lambda red, tmp: ["--model", red, "--backends", "onnx", "--json", red], "refusing"),
+        (lambda red, tmp: ["--model", red, "--json", tmp / "r", "--markdown", tmp / "r"], "are the same file"),
+    ],
+)
 def test_refused_before_measuring(make_args, message, red_onnx, tmp_path):
     result = run_cli(main, [*make_args(red_onnx, tmp_path), "--quiet"])
     assert result.exit_code != 0 and message in result.stderr
@@ -266,7 +418,18 @@ def test_model_without_contract_is_refused(tmp_path, red_onnx):
 
 
 def test_console_entry_point_exit_code_without_traceback(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "cgtrack_deploy.benchmarks.cli", "--model",
-                           str(tmp_path / "x.onnx"), "--backends", "onnx"], capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cgtrack_deploy.benchmarks.cli",
+            "--model",
+            str(tmp_path / "x.onnx"),
+            "--backends",
+            "onnx",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 1
     assert proc.stderr.strip() == f"cgtrack-bench: error: {tmp_path / 'x.onnx'}: model file not found"

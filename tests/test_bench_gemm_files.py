@@ -3,6 +3,7 @@ builds from the definitions below, so a device can time them without the onnx pa
 
 Regenerate them after changing a definition: `python tests/test_bench_gemm_files.py`.
 """
+
 from __future__ import annotations
 
 import sys
@@ -26,12 +27,17 @@ OPSET, IR_VERSION = 17, 8  # IR 8 / opset 17: read by every onnxruntime the runt
 def build(precision: str) -> onnx.ModelProto:
     op, (type_a, type_b), type_c = DEFINITIONS[precision]
     graph = helper.make_graph(
-        [helper.make_node(op, ["a", "b"], ["c"])], f"gemm_{precision}",
-        [helper.make_tensor_value_info("a", type_a, ["M", "K"]),
-         helper.make_tensor_value_info("b", type_b, ["K", "N"])],
-        [helper.make_tensor_value_info("c", type_c, ["M", "N"])])
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], ir_version=IR_VERSION,
-                              producer_name="cgtrack-deploy")
+        [helper.make_node(op, ["a", "b"], ["c"])],
+        f"gemm_{precision}",
+        [
+            helper.make_tensor_value_info("a", type_a, ["M", "K"]),
+            helper.make_tensor_value_info("b", type_b, ["K", "N"]),
+        ],
+        [helper.make_tensor_value_info("c", type_c, ["M", "N"])],
+    )
+    model = helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", OPSET)], ir_version=IR_VERSION, producer_name="cgtrack-deploy"
+    )
     onnx.checker.check_model(model)
     return model
 

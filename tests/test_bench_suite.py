@@ -1,6 +1,7 @@
 """cgtrack-bench on the real CGTrack-T (seeded random weights), tiny runs: the export path through export_model,
 every backend in its own process, parity against eager, derived speedups and G(FL)OP/s, precisions side by side,
 and given ONNX files whose PyTorch reference is rebuilt from their metadata."""
+
 from __future__ import annotations
 
 import json
@@ -13,8 +14,21 @@ from cgtrack_deploy.config import VARIANTS
 from cgtrack_deploy.paper import MODEL_COUNTS
 from helpers.cli import run_cli
 
-TINY = ["--runs", "2", "--warmup", "1", "--parity-inputs", "2", "--tracker-frames", "2", "--gemm-size", "512",
-        "--threads", "1", "--quiet"]
+TINY = [
+    "--runs",
+    "2",
+    "--warmup",
+    "1",
+    "--parity-inputs",
+    "2",
+    "--tracker-frames",
+    "2",
+    "--gemm-size",
+    "512",
+    "--threads",
+    "1",
+    "--quiet",
+]
 T_GMACS = MODEL_COUNTS[("t", "concat_se", "eg", 2)]["flop_counter_gmacs"]
 
 
@@ -54,9 +68,11 @@ def test_exported_with_export_model_against_eager(tmp_path):
     for label in ("torchscript fp32", "onnxruntime fp32", "openvino fp32"):
         res = backends[label]
         assert res["speedup_vs_eager"] == pytest.approx(
-            backends["pytorch fp32"]["latency"]["p50_ms"] / res["latency"]["p50_ms"], rel=1e-2)
-        assert res["gflops"] == pytest.approx(2 * model["macs"]["macs"] / res["latency"]["p50_ms"] * 1e3 / 1e9,
-                                              rel=1e-2)
+            backends["pytorch fp32"]["latency"]["p50_ms"] / res["latency"]["p50_ms"], rel=1e-2
+        )
+        assert res["gflops"] == pytest.approx(
+            2 * model["macs"]["macs"] / res["latency"]["p50_ms"] * 1e3 / 1e9, rel=1e-2
+        )
         assert res["weights"] == model["weights"]
     assert set(run["tracker"]) == {"onnxruntime fp32", "openvino fp32"}
     items = {i["name"]: i for i in data["targets"]["items"]}
@@ -71,7 +87,8 @@ def test_precisions_exported_and_timed_side_by_side(tmp_path):
     run = data["variants"]["t"]["threads"]["1"]
     int8 = run["backends"]["onnxruntime int8"]
     assert int8["speed_vs_fp32"] == pytest.approx(
-        run["backends"]["onnxruntime fp32"]["latency"]["p50_ms"] / int8["latency"]["p50_ms"], rel=1e-2)
+        run["backends"]["onnxruntime fp32"]["latency"]["p50_ms"] / int8["latency"]["p50_ms"], rel=1e-2
+    )
     size = {i["name"]: i for i in data["targets"]["items"]}["int8_file_size"]
     assert size["measured"] == pytest.approx(files["int8"]["bytes"] / 1e6, abs=0.01)
 

@@ -2,6 +2,7 @@
 GEMM peaks, the profiler trace, backends from files, report rendering, random-weight zero fill.
 
 Functional only: no assertion on how fast anything is."""
+
 from __future__ import annotations
 
 import json
@@ -114,22 +115,34 @@ def _backend(p50, macs=1.2e9, peak=None):
 
 def _report(p50s: dict, peak=300.0, int8_bytes=None, dot_product=()):
     """p50s: {threads: {label: p50 ms}}."""
-    threads = {str(n): {"backends": {label: _backend(ms, peak=peak) for label, ms in by_label.items()},
-                        "gemm": {"fp32_gflops": peak}} for n, by_label in p50s.items()}
+    threads = {
+        str(n): {
+            "backends": {label: _backend(ms, peak=peak) for label, ms in by_label.items()},
+            "gemm": {"fp32_gflops": peak},
+        }
+        for n, by_label in p50s.items()
+    }
     files = [{"precision": "fp32", "bytes": 40_000_000}]
     if int8_bytes is not None:
         files.append({"precision": "int8", "bytes": int8_bytes})
     features = {"int8_dot_product": list(dot_product), "has": list(dot_product), "lacks": []}
-    rep = {"variants": {"t": {"model": {"files": files}, "threads": threads}},
-           "environment": {"cpu": {"features": features}}}
+    rep = {
+        "variants": {"t": {"model": {"files": files}, "threads": threads}},
+        "environment": {"cpu": {"features": features}},
+    }
     return {item["name"]: item for item in targets.evaluate_targets(rep)["items"]}
 
 
 def test_targets_met():
-    items = _report({1: {"onnxruntime fp32": 16.0, "onnxruntime int8": 7.0},
-                     2: {"onnxruntime fp32": 9.0, "pytorch fp32": 20.0, "openvino fp32": 9.5,
-                         "onnxruntime int8": 5.0}},
-                    peak=300.0, int8_bytes=11_000_000, dot_product=["avx512_vnni"])
+    items = _report(
+        {
+            1: {"onnxruntime fp32": 16.0, "onnxruntime int8": 7.0},
+            2: {"onnxruntime fp32": 9.0, "pytorch fp32": 20.0, "openvino fp32": 9.5, "onnxruntime int8": 5.0},
+        },
+        peak=300.0,
+        int8_bytes=11_000_000,
+        dot_product=["avx512_vnni"],
+    )
     assert all(item["met"] for item in items.values()), items
     assert items["speedup_vs_eager"]["measured"] == pytest.approx(20 / 9, rel=1e-3)
     assert items["speed_vs_openvino"]["measured"] == pytest.approx(9.5 / 9, rel=1e-3)
@@ -139,10 +152,15 @@ def test_targets_met():
 
 
 def test_targets_missed_say_by_how_much():
-    items = _report({1: {"onnxruntime fp32": 24.0, "onnxruntime int8": 20.0},
-                     2: {"onnxruntime fp32": 20.0, "pytorch fp32": 30.0, "openvino fp32": 16.0,
-                         "onnxruntime int8": 19.0}},
-                    peak=300.0, int8_bytes=13_500_000, dot_product=["asimddp"])
+    items = _report(
+        {
+            1: {"onnxruntime fp32": 24.0, "onnxruntime int8": 20.0},
+            2: {"onnxruntime fp32": 20.0, "pytorch fp32": 30.0, "openvino fp32": 16.0, "onnxruntime int8": 19.0},
+        },
+        peak=300.0,
+        int8_bytes=13_500_000,
+        dot_product=["asimddp"],
+    )
     assert not any(item["met"] for item in items.values()), items
     speedup = items["speedup_vs_eager"]
     assert speedup["measured"] == pytest.approx(1.5) and "25% short" in speedup["gap"]
@@ -170,12 +188,16 @@ def test_targets_without_t():
 
 
 # --- machine description -------------------------------------------------------------------------------
-X86_CPUINFO = ("processor\t: 0\nmodel name\t: Test CPU 9000 @ 2.40GHz\ncpu MHz\t\t: 2394.500\n"
-               "flags\t\t: fpu sse4_2 avx2 fma f16c avx512f avx512_vnni\n\n"
-               "processor\t: 1\nmodel name\t: Test CPU 9000 @ 2.40GHz\ncpu MHz\t\t: 2400.500\n"
-               "flags\t\t: fpu sse4_2 avx2 fma f16c avx512f avx512_vnni\n")
-ARM_CPUINFO = ("processor\t: 0\nBogoMIPS\t: 108.00\nFeatures\t: fp asimd evtstrm aes crc32 atomics fphp asimdhp "
-               "asimddp\nCPU implementer\t: 0x41\nCPU part\t: 0xd0b\n\nprocessor\t: 1\nFeatures\t: fp asimd\n")
+X86_CPUINFO = (
+    "processor\t: 0\nmodel name\t: Test CPU 9000 @ 2.40GHz\ncpu MHz\t\t: 2394.500\n"
+    "flags\t\t: fpu sse4_2 avx2 fma f16c avx512f avx512_vnni\n\n"
+    "processor\t: 1\nmodel name\t: Test CPU 9000 @ 2.40GHz\ncpu MHz\t\t: 2400.500\n"
+    "flags\t\t: fpu sse4_2 avx2 fma f16c avx512f avx512_vnni\n"
+)
+ARM_CPUINFO = (
+    "processor\t: 0\nBogoMIPS\t: 108.00\nFeatures\t: fp asimd evtstrm aes crc32 atomics fphp asimdhp "
+    "asimddp\nCPU implementer\t: 0x41\nCPU part\t: 0xd0b\n\nprocessor\t: 1\nFeatures\t: fp asimd\n"
+)
 
 
 def test_x86_cpuinfo_model_clock_and_features():
@@ -219,6 +241,7 @@ def test_collect_environment_fields():
     assert env["versions"]["onnxruntime"] and env["versions"]["numpy"]
     assert env["cpu"]["model"] and set(env["cpu"]["features"]) >= {"has", "lacks", "int8_dot_product"}
     import cgtrack_deploy
+
     assert env["package_dir"] == os.path.dirname(os.path.abspath(cgtrack_deploy.__file__))
 
 
@@ -269,7 +292,7 @@ def test_worker_refuses_a_pool_library_loaded_before_its_threads_were_set():
 
 
 def test_worker_peak_memory_is_its_own():
-    ballast = np.ones(300 * 2 ** 20 // 8)  # 300 MB in this process
+    ballast = np.ones(300 * 2**20 // 8)  # 300 MB in this process
     assert processes.peak_rss_mb() > 300
     assert processes.run_once(1, "rss", processes.peak_rss_mb) < 200
     del ballast
@@ -292,12 +315,16 @@ def test_parse_trace_averages_the_last_runs(tmp_path):
     def kernel(name, op, ts, dur):
         return {"cat": "Node", "name": f"{name}_kernel_time", "ts": ts, "dur": dur, "args": {"op_name": op}}
 
-    events = [{"cat": "Session", "name": "model_run", "ts": 0, "dur": 100},  # warm-up run, dropped
-              kernel("a", "Conv", 10, 50),
-              {"cat": "Session", "name": "model_run", "ts": 200, "dur": 100},
-              kernel("a", "Conv", 210, 40), kernel("b", "Add", 260, 20),
-              {"cat": "Session", "name": "model_run", "ts": 400, "dur": 120},
-              kernel("a", "Conv", 410, 60), kernel("b", "Add", 480, 20)]
+    events = [
+        {"cat": "Session", "name": "model_run", "ts": 0, "dur": 100},  # warm-up run, dropped
+        kernel("a", "Conv", 10, 50),
+        {"cat": "Session", "name": "model_run", "ts": 200, "dur": 100},
+        kernel("a", "Conv", 210, 40),
+        kernel("b", "Add", 260, 20),
+        {"cat": "Session", "name": "model_run", "ts": 400, "dur": 120},
+        kernel("a", "Conv", 410, 60),
+        kernel("b", "Add", 480, 20),
+    ]
     trace = tmp_path / "trace.json"
     trace.write_text(json.dumps(events))
     res = ort_profile.parse_trace(str(trace), last_runs=2)
@@ -318,16 +345,59 @@ def test_op_counts_reads_the_graph_without_onnx(red_onnx):
     assert op_counts(red_onnx) == dict(expected)
 
 
+def test_each_variant_of_a_multi_variant_run_is_checked_against_its_own_export(red_onnx, monkeypatch, tmp_path):
+    from cgtrack_deploy.benchmarks import suite
+    from cgtrack_deploy.errors import MetadataError
+    from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
+
+    variant = read_onnx_contract(str(red_onnx)).variant
+    other = next(v for v in ("t", "s", "b") if v != variant)
+    monkeypatch.setattr(
+        suite, "export_models", lambda *args: {"onnx": {"fp32": str(red_onnx)}, "torchscript": None, "macs": 1}
+    )
+    settings = suite.SuiteSettings(runtimes=["onnxruntime"], threads=[1], variants=[other, variant])
+    prepared = suite.prepare_models(settings, variant, str(tmp_path), lambda _: None)  # the second variant's turn
+    assert prepared["variant"] == variant
+    given = suite.SuiteSettings(runtimes=["onnxruntime"], threads=[1], variants=[other], models=[str(red_onnx)])
+    with pytest.raises(MetadataError, match=f"cgtrack.variant='{variant}', but --variant {other}"):
+        suite.prepare_models(given, None, str(tmp_path), lambda _: None)
+
+
+def test_open_backend_self_tests_exported_files_but_not_the_checkpoint_reference(exported_t_onnx, tmp_path):
+    from cgtrack_deploy.models.checkpoint import save_checkpoint
+    from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
+
+    path, model = exported_t_onnx
+    checkpoint = save_checkpoint(model, str(tmp_path / "t.pth"))
+    crops = timing.make_crops(1, read_onnx_contract(str(path)))
+    reference = timing.ModelFile("checkpoint", checkpoint, "fp32", options={"variant": "t"})
+    opened = timing.open_backend(timing.Backend("pytorch", reference), 1, crops)
+    assert "refused" not in opened and opened["outputs"]["score"].shape[0] == 1
+    exported = timing.open_backend(timing.Backend("onnxruntime", timing.ModelFile("onnx", str(path), "fp32")), 1, crops)
+    assert "refused" not in exported
+    np.testing.assert_allclose(exported["outputs"]["score"], opened["outputs"]["score"], atol=1e-4)
+
+
 # --- backends: every runtime with every file it reads ---------------------------------------------------
 def test_backends_pair_runtimes_with_the_files_they_read():
-    files = [timing.ModelFile("onnx", "/m/t_fp32.onnx", "fp32"), timing.ModelFile("onnx", "/m/t_int8.onnx", "int8"),
-             timing.ModelFile("checkpoint", None, "fp32", weights={"variant": "t"})]
+    files = [
+        timing.ModelFile("onnx", "/m/t_fp32.onnx", "fp32"),
+        timing.ModelFile("onnx", "/m/t_int8.onnx", "int8"),
+        timing.ModelFile("checkpoint", None, "fp32", weights={"variant": "t"}),
+    ]
     backends = backends_for(["pytorch", "onnxruntime", "openvino"], files, given=True)
-    assert [b.label for b in backends] == ["pytorch fp32", "onnxruntime fp32", "onnxruntime int8", "openvino fp32",
-                                           "openvino int8"]
+    assert [b.label for b in backends] == [
+        "pytorch fp32",
+        "onnxruntime fp32",
+        "onnxruntime int8",
+        "openvino fp32",
+        "openvino int8",
+    ]
     assert [b.file.path for b in backends[1:3]] == ["/m/t_fp32.onnx", "/m/t_int8.onnx"]
-    with pytest.raises(BenchmarkError, match="--backends torchscript: it reads torchscript files and this run has "
-                                             "none; the bench writes one"):
+    with pytest.raises(
+        BenchmarkError,
+        match="--backends torchscript: it reads torchscript files and this run has none; the bench writes one",
+    ):
         backends_for(["torchscript"], files, given=True)
 
 
@@ -342,11 +412,15 @@ def test_tables_align_and_markdown_rows_have_all_columns():
 
 
 def _precision_report(ratios: dict, has=()):
-    threads = {n: {"backends": {"onnxruntime int8": {"runtime": "onnxruntime", "precision": "int8",
-                                                     "speed_vs_fp32": r}}} for n, r in ratios.items()}
+    threads = {
+        n: {"backends": {"onnxruntime int8": {"runtime": "onnxruntime", "precision": "int8", "speed_vs_fp32": r}}}
+        for n, r in ratios.items()
+    }
     lacks = [f for f in environment.X86_FEATURES if f not in has]
-    return {"variants": {"t": {"threads": threads}},
-            "environment": {"cpu": {"features": {"has": list(has), "lacks": lacks}}}}
+    return {
+        "variants": {"t": {"threads": threads}},
+        "environment": {"cpu": {"features": {"has": list(has), "lacks": lacks}}},
+    }
 
 
 def test_precision_lines_say_faster_or_slower_with_the_reason():
@@ -355,8 +429,10 @@ def test_precision_lines_say_faster_or_slower_with_the_reason():
     assert "SLOWER than fp32 on this machine" in slower
     assert "lacks int8 dot-product instructions (avx512_vnni, avx_vnni, amx_int8)" in slower
     (mixed,) = report.precision_lines(_precision_report({"1": 1.3, "2": 0.97}, has=["avx512_vnni"]))
-    assert "faster than fp32 at 1 thread(s), SLOWER at 2" in mixed and "has int8 dot-product instructions " \
-                                                                        "(avx512_vnni)" in mixed
+    assert (
+        "faster than fp32 at 1 thread(s), SLOWER at 2" in mixed
+        and "has int8 dot-product instructions (avx512_vnni)" in mixed
+    )
     (faster,) = report.precision_lines(_precision_report({"1": 2.1}, has=["amx_int8"]))
     assert ": faster than fp32 on this machine" in faster
 

@@ -1,5 +1,5 @@
 """Checkpoint loading: this project's format, HiT checkpoints, plain state dicts; refusals and mismatches."""
-import warnings
+
 from pathlib import Path
 
 import pytest
@@ -7,8 +7,8 @@ import torch
 
 from cgtrack_deploy.errors import CheckpointError
 from cgtrack_deploy.models import build_cgtrack, fuse_model, load_checkpoint, save_checkpoint
-from cgtrack_deploy.models.checkpoint import CheckpointKeysWarning
 from cgtrack_deploy.models.calibrate import calibration_inputs
+from cgtrack_deploy.models.checkpoint import CheckpointKeysWarning
 from helpers.model_helpers import random_inputs
 
 REFERENCE = Path(__file__).resolve().parent / "data"  # HiT's key lists, copied from shared/reference
@@ -107,6 +107,7 @@ def test_own_format_round_trip_and_config_mismatch(tmp_path):
 
 def test_plain_state_dicts_pth_and_safetensors(tmp_path):
     from safetensors.torch import save_file
+
     model = build_cgtrack("t", seed=9, quiet=True)
     state = {k: v.contiguous() for k, v in model.state_dict().items()}
     torch.save({"state_dict": {"module." + k: v for k, v in state.items()}}, tmp_path / "ddp.pth")
@@ -130,8 +131,9 @@ def test_code_pickle_is_refused_without_running(tmp_path):
     assert not marker.exists()
 
 
-@pytest.mark.parametrize("content,match", [(None, "no such file"), (b"\x80\x02garbage", "not a readable"),
-                                           (b"", "not a readable")])
+@pytest.mark.parametrize(
+    "content,match", [(None, "no such file"), (b"\x80\x02garbage", "not a readable"), (b"", "not a readable")]
+)
 def test_unreadable_checkpoints(tmp_path, content, match):
     path = tmp_path / "bad.pth"
     if content is not None:
@@ -140,8 +142,13 @@ def test_unreadable_checkpoints(tmp_path, content, match):
         build_cgtrack("t", checkpoint=str(path))
 
 
-@pytest.mark.parametrize("payload,match", [({"config": 5, "model": {}}, "entry 'config' is a int"),
-                                           ({"config": {}, "model": [1]}, "entry 'model' is a list")])
+@pytest.mark.parametrize(
+    "payload,match",
+    [
+        ({"config": 5, "model": {}}, "entry 'config' is a int"),
+        ({"config": {}, "model": [1]}, "entry 'model' is a list"),
+    ],
+)
 def test_malformed_own_format_is_a_checkpoint_error(tmp_path, payload, match):
     path = tmp_path / "malformed.pth"
     torch.save({"format": "cgtrack-deploy", "format_version": 1, **payload}, path)

@@ -6,6 +6,7 @@ unimportable (tests/helpers/blocked_imports.py). What must be skipped is establi
 conftest's reading of the source: in the same blocked interpreter every test module is imported on its own, and
 exactly those whose import fails must be the ones reported skipped.
 """
+
 from __future__ import annotations
 
 import json
@@ -47,8 +48,12 @@ def child_env():
 
 
 def run_pytest_blocked(blocker_dir, *args):
-    return run_blocked(blocker_dir, ["-m", "pytest", "-p", "no:xdist", "-p", "no:cacheprovider", "-rs", *args],
-                       cwd=ROOT, env=child_env())
+    return run_blocked(
+        blocker_dir,
+        ["-m", "pytest", "-p", "no:xdist", "-p", "no:cacheprovider", "-rs", *args],
+        cwd=ROOT,
+        env=child_env(),
+    )
 
 
 def module_names():
@@ -87,7 +92,8 @@ def test_a_run_without_torch_skips_the_tests_that_need_it(blocker_dir):
     result = run_pytest_blocked(blocker_dir, "-q", "tests/test_eval_metrics.py", "tests/test_runtimes.py")
     out = result.stdout
     assert result.returncode == 0, out[-3000:] + result.stderr[-2000:]
-    counts = {word: int(n) for n, word in re.findall(r"(\d+) (passed|skipped|failed|error|errors)", out.splitlines()[-1])}
+    summary = out.splitlines()[-1]
+    counts = {word: int(n) for n, word in re.findall(r"(\d+) (passed|skipped|failed|error|errors)", summary)}
     assert counts.get("passed", 0) >= 1 and counts.get("skipped", 0) >= 1, out[-3000:]
     assert not counts.get("failed") and not counts.get("error") and not counts.get("errors")
     reasons = [m.group(2) for m in map(SKIP_LINE.match, out.splitlines()) if m and "test_runtimes" in m.group(1)]
@@ -101,9 +107,26 @@ def test_torch_marker_selects_and_deselects():
     files = ["tests/test_model_counts.py", "tests/test_eval_metrics.py"]
 
     def collected(*marker):
-        proc = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:xdist", "-p", "no:cacheprovider",
-                               "--collect-only", "-q", *marker, *files], cwd=ROOT, env=child_env(),
-                              capture_output=True, text=True, timeout=300)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pytest",
+                "-p",
+                "no:xdist",
+                "-p",
+                "no:cacheprovider",
+                "--collect-only",
+                "-q",
+                *marker,
+                *files,
+            ],
+            cwd=ROOT,
+            env=child_env(),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
         return [line for line in proc.stdout.splitlines() if "::" in line]
 

@@ -34,28 +34,31 @@ def test_every_field_is_required(field):
         ModelContract.from_dict(values, source="m.onnx")
 
 
-@pytest.mark.parametrize("field, value, why", [
-    ("variant", "x", "unknown variant"),
-    ("format", "tflite", "must be one of"),
-    ("layout", "tensorrt", "must be one of"),
-    ("opset", "17", "must be an ONNX opset number"),
-    ("precision", "int4", "must be one of"),
-    ("inputs", "template,search", "must map exactly the roles template, search"),
-    ("outputs", [], "must map exactly the roles score, offset, size"),
-    ("channel_order", "BRG", "must be one of"),
-    ("mean", [0.5, 0.5], "must be three finite numbers"),
-    ("mean", [0.5, 0.5, True], "must be three finite numbers"),
-    ("std", [0.2, 0.0, 0.2], "must be positive"),
-    ("template_size", 128.5, "must be a positive integer"),
-    ("search_size", -256, "must be a positive integer"),
-    ("template_factor", "2", "must be a positive finite number"),
-    ("search_factor", 0, "must be a positive finite number"),
-    ("feature_stride", 0, "must be a positive integer"),
-    ("decode", ["hann", 0.2, 10], "must be an object with exactly window, lost_threshold, min_box_size"),
-    ("weights", "random", "must be a JSON object"),
-    ("self_test", {"version": 1}, "frame_size must be"),
-    ("schema_version", 1, "this toolkit reads version 2"),
-])
+@pytest.mark.parametrize(
+    "field, value, why",
+    [
+        ("variant", "x", "unknown variant"),
+        ("format", "tflite", "must be one of"),
+        ("layout", "tensorrt", "must be one of"),
+        ("opset", "17", "must be an ONNX opset number"),
+        ("precision", "int4", "must be one of"),
+        ("inputs", "template,search", "must map exactly the roles template, search"),
+        ("outputs", [], "must map exactly the roles score, offset, size"),
+        ("channel_order", "BRG", "must be one of"),
+        ("mean", [0.5, 0.5], "must be three finite numbers"),
+        ("mean", [0.5, 0.5, True], "must be three finite numbers"),
+        ("std", [0.2, 0.0, 0.2], "must be positive"),
+        ("template_size", 128.5, "must be a positive integer"),
+        ("search_size", -256, "must be a positive integer"),
+        ("template_factor", "2", "must be a positive finite number"),
+        ("search_factor", 0, "must be a positive finite number"),
+        ("feature_stride", 0, "must be a positive integer"),
+        ("decode", ["hann", 0.2, 10], "must be an object with exactly window, lost_threshold, min_box_size"),
+        ("weights", "random", "must be a JSON object"),
+        ("self_test", {"version": 1}, "frame_size must be"),
+        ("schema_version", 1, "this toolkit reads version 2"),
+    ],
+)
 def test_bad_values_name_the_field_and_the_value(field, value, why):
     values = good()
     values[field] = value
@@ -66,12 +69,15 @@ def test_bad_values_name_the_field_and_the_value(field, value, why):
     assert field in message or field == "schema_version"
 
 
-@pytest.mark.parametrize("key, value, why", [
-    ("lost_threshold", "abc", "decode.lost_threshold='abc': must be a number in [0, 1]"),
-    ("lost_threshold", 1.5, "must be a number in [0, 1]"),
-    ("window", "cosine", "decode.window='cosine'"),
-    ("min_box_size", 0.5, "decode.min_box_size=0.5: must be a number >= 1"),
-])
+@pytest.mark.parametrize(
+    "key, value, why",
+    [
+        ("lost_threshold", "abc", "decode.lost_threshold='abc': must be a number in [0, 1]"),
+        ("lost_threshold", 1.5, "must be a number in [0, 1]"),
+        ("window", "cosine", "decode.window='cosine'"),
+        ("min_box_size", 0.5, "decode.min_box_size=0.5: must be a number >= 1"),
+    ],
+)
 def test_decode_settings_are_range_checked(key, value, why):
     values = good()
     values["decode"][key] = value
@@ -93,15 +99,18 @@ def test_unknown_fields_and_non_finite_numbers_are_refused():
         ModelContract.from_props(props)
 
 
-@pytest.mark.parametrize("edit, why", [
-    (lambda v: v["inputs"]["search"].update(shape=[1, 3, 128, 128]), "expected [1, 3, 256, 256] from the sizes"),
-    (lambda v: v["outputs"]["size"].update(shape=[1, 2, 8, 8]), "expected [1, 2, 16, 16] from size/stride"),
-    (lambda v: v["outputs"]["size"].update(name="score"), "graph names must be distinct"),
-    (lambda v: v["outputs"]["size"].update(index=0), "indices must be 0, 1, 2"),
-    (lambda v: v["outputs"]["offset"].update(activation="sigmoid"), "the decode expects 'raw' for offset"),
-    (lambda v: v.update(opset=None), "opset=null: an ONNX file needs one"),
-    (lambda v: v.update(feature_stride=24), "must divide template_size and search_size"),
-])
+@pytest.mark.parametrize(
+    "edit, why",
+    [
+        (lambda v: v["inputs"]["search"].update(shape=[1, 3, 128, 128]), "expected [1, 3, 256, 256] from the sizes"),
+        (lambda v: v["outputs"]["size"].update(shape=[1, 2, 8, 8]), "expected [1, 2, 16, 16] from size/stride"),
+        (lambda v: v["outputs"]["size"].update(name="score"), "graph names must be distinct"),
+        (lambda v: v["outputs"]["size"].update(index=0), "indices must be 0, 1, 2"),
+        (lambda v: v["outputs"]["offset"].update(activation="sigmoid"), "the decode expects 'raw' for offset"),
+        (lambda v: v.update(opset=None), "opset=null: an ONNX file needs one"),
+        (lambda v: v.update(feature_stride=24), "must divide template_size and search_size"),
+    ],
+)
 def test_inconsistent_contracts_are_refused(edit, why):
     values = good()
     edit(values)

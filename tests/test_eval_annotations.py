@@ -1,4 +1,5 @@
 """The one box / label file reader (cgtrack_deploy/annotations.py) that evaluation and training share."""
+
 import math
 
 import numpy as np
@@ -16,13 +17,16 @@ def test_boxes_with_any_separator_nan_and_infinity(tmp_path):
     assert math.isnan(boxes[1, 0]) and math.isnan(boxes[1, 1]) and boxes[1, 2] == math.inf and boxes[1, 3] < 0
 
 
-@pytest.mark.parametrize("text, message", [
-    ("1,2,3,4\n,,,\n", r"line 2: expected 4 values x,y,w,h, found 0"),
-    ("1,2,3,4\n\n1,2,3,4\n", r"line 2: expected 4 values x,y,w,h, found 0"),  # a blank line inside the file
-    ("1,2,3,4,5\n", r"line 1: expected 4 values x,y,w,h, found 5: '1,2,3,4,5'"),
-    ("1,2,3,4\n1,2,3,4px\n", r"line 2: '4px' is not a number in '1,2,3,4px'"),
-    ("\n\n", r"is empty"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("1,2,3,4\n,,,\n", r"line 2: expected 4 values x,y,w,h, found 0"),
+        ("1,2,3,4\n\n1,2,3,4\n", r"line 2: expected 4 values x,y,w,h, found 0"),  # a blank line inside the file
+        ("1,2,3,4,5\n", r"line 1: expected 4 values x,y,w,h, found 5: '1,2,3,4,5'"),
+        ("1,2,3,4\n1,2,3,4px\n", r"line 2: '4px' is not a number in '1,2,3,4px'"),
+        ("\n\n", r"is empty"),
+    ],
+)
 def test_box_file_errors_name_file_and_line(tmp_path, text, message):
     path = tmp_path / "gt.txt"
     path.write_text(text)

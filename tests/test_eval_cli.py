@@ -1,4 +1,5 @@
 """cgtrack-eval score on a toy UAV123 layout: tables, JSON, plots, protocols and one-line errors."""
+
 import json
 
 import numpy as np
@@ -35,8 +36,20 @@ def _score(*args):
 
 def test_score_two_trackers_markdown_json_plots(toy):
     root, gts, perfect, half = toy
-    out = _score(perfect, half, "--dataset", "uav123", "--root", root, "--markdown", root / "t.md",
-                 "--json", root / "t.json", "--plots", root / "plots")
+    out = _score(
+        perfect,
+        half,
+        "--dataset",
+        "uav123",
+        "--root",
+        root,
+        "--markdown",
+        root / "t.md",
+        "--json",
+        root / "t.json",
+        "--plots",
+        root / "plots",
+    )
     assert out.exit_code == 0, out.output
     report = json.loads((root / "t.json").read_text())
     assert report["protocol"] == "pytracking" and report["sequences"] == 2 and report["frames"] == 109 + 133
@@ -55,14 +68,16 @@ def test_score_two_trackers_markdown_json_plots(toy):
     assert set(by_name["perfect"]["sequences"]) == set(NAMES)
     table = (root / "t.md").read_text()
     assert table == out.output
-    assert table.startswith("## UAV123 (2 sequences, all 242 frames counted): one-pass evaluation, protocol "
-                            "`pytracking`")
+    assert table.startswith(
+        "## UAV123 (2 sequences, all 242 frames counted): one-pass evaluation, protocol `pytracking`"
+    )
     assert "visionml/pytracking" in table
     assert f"| perfect | {100 * expected:.1f} | 100.0 |" in table and "| half |" in table
     assert "| SV (Scale Variation) | 1 |" in table
     pngs = sorted(p.name for p in (root / "plots").iterdir())
-    assert pngs == sorted(["success.png", "precision.png", "success_SV.png", "precision_SV.png",
-                           "success_ARC.png", "precision_ARC.png"])
+    assert pngs == sorted(
+        ["success.png", "precision.png", "success_SV.png", "precision_SV.png", "success_ARC.png", "precision_ARC.png"]
+    )
     assert (root / "plots" / "success.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -73,8 +88,9 @@ def test_got10k_protocol_drops_invalid_frames(toy):
     overall = json.loads((root / "g.json").read_text())["trackers"][0]["overall"]
     assert overall["auc"] == pytest.approx(20 / 21) and overall["frames"] == 108 + 132
     assert overall["np20"] is None and "| - |" in out.output  # got10k defines no normalised precision here
-    assert out.output.startswith("## UAV123 (2 sequences, 240 of 242 frames counted): one-pass evaluation, "
-                                 "protocol `got10k`")
+    assert out.output.startswith(
+        "## UAV123 (2 sequences, 240 of 242 frames counted): one-pass evaluation, protocol `got10k`"
+    )
 
 
 def test_score_subset_of_sequences(toy):
@@ -84,9 +100,14 @@ def test_score_subset_of_sequences(toy):
     assert json.loads((root / "s.json").read_text())["sequences"] == 1
 
 
-@pytest.mark.parametrize("line, message", [("1,2,nan,4", r"line 5: w is NaN \(1,2,nan,4\); the pytracking"),
-                                           ("1,2,-3,4", r"line 5: w is negative \(-3\)"),
-                                           ("1,2,3", "line 5: expected 4 values")])
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ("1,2,nan,4", r"line 5: w is NaN \(1,2,nan,4\); the pytracking"),
+        ("1,2,-3,4", r"line 5: w is negative \(-3\)"),
+        ("1,2,3", "line 5: expected 4 values"),
+    ],
+)
 def test_bad_result_line_is_a_one_line_error(toy, line, message):
     root, _, perfect, _ = toy
     path = perfect / "uav2.txt"
@@ -108,8 +129,10 @@ def test_pysot_scores_a_nan_box_and_says_so(toy):
     path.write_text("\n".join(lines) + "\n")
     out = _score(perfect, "--dataset", "uav123", "--root", root, "--protocol", "pysot", "--json", root / "p.json")
     assert out.exit_code == 0, out.output
-    assert "perfect: 1 result boxes with NaN or infinite values and 0 with a negative size are scored as " \
-           "written, as pysot scores them." in out.output
+    assert (
+        "perfect: 1 result boxes with NaN or infinite values and 0 with a negative size are scored as "
+        "written, as pysot scores them." in out.output
+    )
     tracker = json.loads((root / "p.json").read_text())["trackers"][0]
     assert tracker["boxes_scored_as_written"] == {"non_finite": 1, "negative_size": 0}
     # pysot: line 1 as written (the init box here) and the NaN frame of the ground truth fails success

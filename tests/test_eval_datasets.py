@@ -1,4 +1,5 @@
 """Benchmark readers on toy datasets written in each layout."""
+
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +22,9 @@ def test_table_is_package_data_with_the_spec_totals():
 
 @pytest.mark.parametrize("fps10", [False, True])
 def test_uav123_official_layout_cuts_sequences_from_folders(tmp_path, fps10):
-    gts = uav123_official(tmp_path, ["uav6", "bird1_2"], fps10=fps10, nan_rows=[3],
-                          attributes={"uav6": FLAGS_UAV6, "bird1_2": FLAGS_BIRD})
+    gts = uav123_official(
+        tmp_path, ["uav6", "bird1_2"], fps10=fps10, nan_rows=[3], attributes={"uav6": FLAGS_UAV6, "bird1_2": FLAGS_BIRD}
+    )
     name = "uav123_10fps" if fps10 else "uav123"
     ds = load_dataset(name, tmp_path, ["uav6", "bird1_2"])
     assert ds.name == name and [s.name for s in ds] == ["uav6", "bird1_2"]
@@ -74,7 +76,7 @@ def test_uav123_missing_annotation_and_missing_frames(tmp_path):
     (tmp_path / "data_seq" / "UAV123" / "uav6" / "000050.jpg").unlink()
     ds = load_dataset("uav123", tmp_path, ["uav6"])  # annotations alone load fine (scoring needs no frames)
     with pytest.raises(DatasetError, match=r"'uav6': 1 of frames 1\.\.109 are missing .*first missing: 50"):
-        ds["uav6"].frames
+        _ = ds["uav6"].frames
 
 
 def test_whole_benchmark_on_a_partial_copy_says_how_much_is_missing(tmp_path):
@@ -122,7 +124,7 @@ def test_repackaged_layout_frame_count_must_match(tmp_path):
     per_sequence_folders(tmp_path, {"uav6": toy_gt(37)})
     (tmp_path / "data_seq" / "uav6" / "img37.jpg").unlink()
     with pytest.raises(DatasetError, match=r"'uav6': .* has 36 frames but the ground truth has 37 rows"):
-        load_dataset("uav123_10fps", tmp_path, ["uav6"])["uav6"].frames
+        _ = load_dataset("uav123_10fps", tmp_path, ["uav6"])["uav6"].frames
 
 
 def _uavtrack112(root: Path):
@@ -178,8 +180,9 @@ def test_otb_layout_separators_multi_target_and_frame_offsets(tmp_path):
     assert [Path(f).name for f in ds["Board"].frames] == ["00001.jpg", "00002.jpg", "00003.jpg"]
     # mixed separators inside one file (OTB has such files)
     (tmp_path / "Basketball" / "groundtruth_rect.txt").write_text("1,2\t3 4\n" * 5)
-    np.testing.assert_array_equal(load_dataset("otb", tmp_path, ["Basketball"])["Basketball"].gt,
-                                  np.tile([1, 2, 3, 4.0], (5, 1)))
+    np.testing.assert_array_equal(
+        load_dataset("otb", tmp_path, ["Basketball"])["Basketball"].gt, np.tile([1, 2, 3, 4.0], (5, 1))
+    )
 
 
 def test_otb_missing_groundtruth(tmp_path):

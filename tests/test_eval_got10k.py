@@ -4,6 +4,7 @@ UAV123 runs through got10k's own ExperimentUAV123 (dataset reader included), OTB
 ExperimentOTB's report; UAV123@10fps and UAVTrack112, which got10k has no reader for, through ExperimentUAV123's
 report over the same annotation files.
 """
+
 import io
 
 import numpy as np
@@ -51,10 +52,13 @@ def _got10k_report(name, root, names):
     elif name == "otb100":
         experiment = _experiment(got10k_experiments.ExperimentOTB, got10k_datasets.OTB(str(root), 2015, False), root)
     else:
-        anno = {"uav123_10fps": lambda n: root / "anno" / "UAV123_10fps" / f"{n}.txt",
-                "uavtrack112": lambda n: root / "anno" / f"{n}.txt"}[name]
-        experiment = _experiment(got10k_experiments.ExperimentUAV123, AnnotationFiles({n: anno(n) for n in names}),
-                                 root)
+        anno = {
+            "uav123_10fps": lambda n: root / "anno" / "UAV123_10fps" / f"{n}.txt",
+            "uavtrack112": lambda n: root / "anno" / f"{n}.txt",
+        }[name]
+        experiment = _experiment(
+            got10k_experiments.ExperimentUAV123, AnnotationFiles({n: anno(n) for n in names}), root
+        )
     assert sorted(experiment.dataset.seq_names) == sorted(names)
     return experiment.report(list(TOY_TRACKERS))
 

@@ -1,4 +1,5 @@
 """Evaluation measures and curves against hand-computed values (the protocols: test_eval_protocols.py)."""
+
 import math
 
 import numpy as np
@@ -11,18 +12,22 @@ NAN4 = [np.nan] * 4
 
 # --- IoU ----------------------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("pred, gt, expected", [
-    ([0, 0, 10, 10], [0, 0, 10, 10], 1.0),  # identical
-    ([0, 0, 10, 10], [20, 20, 5, 5], 0.0),  # disjoint
-    ([0, 0, 10, 10], [10, 0, 10, 10], 0.0),  # touching along an edge: zero-width overlap
-    ([0, 0, 10, 10], [10, 10, 10, 10], 0.0),  # touching at a corner
-    ([0, 0, 10, 10], [5, 0, 10, 10], 50 / 150),  # half overlap: I = 5*10, U = 100 + 100 - 50
-    ([0, 0, 10, 10], [2, 2, 4, 4], 16 / 100),  # gt inside pred
-    ([0, 0, 0, 10], [0, 0, 10, 10], 0.0),  # zero-width prediction
-    ([3, 3, 0, 0], [0, 0, 10, 10], 0.0),  # zero-size prediction inside the target
-    ([0, 0, 0, 0], [0, 0, 0, 0], 0.0),  # both empty: no division by zero
-    ([-5, -5, 10, 10], [0, 0, 10, 10], 25 / 175),  # negative coordinates are fine
-])
+
+@pytest.mark.parametrize(
+    "pred, gt, expected",
+    [
+        ([0, 0, 10, 10], [0, 0, 10, 10], 1.0),  # identical
+        ([0, 0, 10, 10], [20, 20, 5, 5], 0.0),  # disjoint
+        ([0, 0, 10, 10], [10, 0, 10, 10], 0.0),  # touching along an edge: zero-width overlap
+        ([0, 0, 10, 10], [10, 10, 10, 10], 0.0),  # touching at a corner
+        ([0, 0, 10, 10], [5, 0, 10, 10], 50 / 150),  # half overlap: I = 5*10, U = 100 + 100 - 50
+        ([0, 0, 10, 10], [2, 2, 4, 4], 16 / 100),  # gt inside pred
+        ([0, 0, 0, 10], [0, 0, 10, 10], 0.0),  # zero-width prediction
+        ([3, 3, 0, 0], [0, 0, 10, 10], 0.0),  # zero-size prediction inside the target
+        ([0, 0, 0, 0], [0, 0, 0, 0], 0.0),  # both empty: no division by zero
+        ([-5, -5, 10, 10], [0, 0, 10, 10], 25 / 175),  # negative coordinates are fine
+    ],
+)
 def test_iou_edge_cases(pred, gt, expected):
     assert metrics.iou(pred, gt)[0] == pytest.approx(expected, abs=1e-12)
     assert metrics.iou(gt, pred)[0] == pytest.approx(expected, abs=1e-12)  # symmetric
@@ -36,25 +41,31 @@ def test_iou_with_nan_ground_truth_is_nan_and_is_vectorised():
 
 # --- centres and distances ----------------------------------------------------------------------------------
 
+
 def test_centre_uses_w_minus_1_over_2():
     np.testing.assert_allclose(metrics.centres([[0, 0, 10, 20]]), [[4.5, 9.5]])
 
 
-@pytest.mark.parametrize("pred, gt, error", [
-    ([0, 0, 10, 10], [0, 0, 10, 10], 0.0),  # identical
-    ([0, 0, 10, 10], [3, 4, 10, 10], 5.0),  # 3-4-5 triangle
-    ([0, 0, 11, 11], [0, 0, 21, 21], math.sqrt(50)),  # centres (5,5) and (10,10)
-    ([100, 0, 10, 10], [0, 0, 20, 10], 95.0),  # disjoint: centres (104.5, 4.5), (9.5, 4.5)
-    ([0, 0, 0, 0], [0, 0, 10, 10], math.hypot(5, 5)),  # zero-size pred centre (-0.5,-0.5)
-])
+@pytest.mark.parametrize(
+    "pred, gt, error",
+    [
+        ([0, 0, 10, 10], [0, 0, 10, 10], 0.0),  # identical
+        ([0, 0, 10, 10], [3, 4, 10, 10], 5.0),  # 3-4-5 triangle
+        ([0, 0, 11, 11], [0, 0, 21, 21], math.sqrt(50)),  # centres (5,5) and (10,10)
+        ([100, 0, 10, 10], [0, 0, 20, 10], 95.0),  # disjoint: centres (104.5, 4.5), (9.5, 4.5)
+        ([0, 0, 0, 0], [0, 0, 10, 10], math.hypot(5, 5)),  # zero-size pred centre (-0.5,-0.5)
+    ],
+)
 def test_centre_distance(pred, gt, error):
     assert metrics.distance(metrics.centres(pred), metrics.centres(gt))[0] == pytest.approx(error)
 
 
 # --- curves with closed-form areas --------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("value, points_above", [(0.0, 0), (0.01, 1), (0.5, 10), (0.51, 11), (0.74, 15),
-                                                 (0.99, 20), (1.0, 20), (-1.0, 0)])
+
+@pytest.mark.parametrize(
+    "value, points_above", [(0.0, 0), (0.01, 1), (0.5, 10), (0.51, 11), (0.74, 15), (0.99, 20), (1.0, 20), (-1.0, 0)]
+)
 def test_constant_iou_success_curve(value, points_above):
     # IoU > t holds for thresholds 0, 0.05, ... below value: AUC = (number of such thresholds) / 21
     curve = metrics.success_curve(np.full(7, value))
@@ -82,8 +93,9 @@ def _curves(sequences):
     overlap = np.concatenate([[m[0] for m in seq] for seq in sequences]).astype(float)
     error = np.concatenate([[m[1] for m in seq] for seq in sequences]).astype(float)
     measures = metrics.FrameMeasures(overlap, error, error / 100, np.ones(len(overlap), bool))
-    return metrics.sequence_curves([f"s{i}" for i in range(len(sequences))], [len(s) for s in sequences],
-                                   measures, "pysot")
+    return metrics.sequence_curves(
+        [f"s{i}" for i in range(len(sequences))], [len(s) for s in sequences], measures, "pysot"
+    )
 
 
 def test_sequences_are_averaged_with_equal_weight():

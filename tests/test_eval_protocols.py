@@ -1,5 +1,6 @@
 """--protocol pytracking and pysot against golden curves from an independent oracle (helpers/eval_oracle.py), on
 toy benchmarks holding every awkward case of the real ones, plus hand-computed cases for each rule."""
+
 import json
 
 import numpy as np
@@ -39,8 +40,10 @@ def test_per_sequence_overall_and_attribute_figures_equal_the_golden_curves(toy,
     name, root, _, dataset = toy
     for tracker, expected in golden[name][protocol].items():
         (score,) = score_folders([root / "results" / tracker], dataset, protocol)
-        wanted = {key: np.array([np.array(expected[s][key]) / expected[s]["frames"] for s in score.curves.names])
-                  for key in CURVES}
+        wanted = {
+            key: np.array([np.array(expected[s][key]) / expected[s]["frames"] for s in score.curves.names])
+            for key in CURVES
+        }
         for key in CURVES:
             np.testing.assert_allclose(getattr(score.curves, key), wanted[key], rtol=0, atol=1e-12)
         summary = score.summary(dataset)
@@ -62,6 +65,7 @@ def test_pytracking_refuses_the_messy_results_and_pysot_counts_them(toy):
 
 
 # --- hand-computed rules --------------------------------------------------------------------------------------
+
 
 def _measures(protocol, gt, pred, dataset="uav123", absent=None):
     gt, pred = np.array(gt, dtype=float), np.array(pred, dtype=float)
@@ -139,8 +143,11 @@ def test_pytracking_refuses_nan_ground_truth_outside_uav_sets_and_got10k_refuses
         (folder / "img" / f"{i:04d}.jpg").touch()
     write_boxes(tmp_path / "r" / "Basketball.txt", [[1, 1, 5, 5]] * 3)
     dataset = load_dataset("otb100", tmp_path)
-    with pytest.raises(DatasetError, match=r"'Basketball' frame 2: the ground truth is NaN; pytracking refuses NaN "
-                                           r"ground truth outside UAV123 and UAV123@10fps"):
+    with pytest.raises(
+        DatasetError,
+        match=r"'Basketball' frame 2: the ground truth is NaN; pytracking refuses NaN "
+        r"ground truth outside UAV123 and UAV123@10fps",
+    ):
         score_folders([tmp_path / "r"], dataset, "pytracking")
     assert score_folders([tmp_path / "r"], dataset, "pysot")[0].curves.success[0, 0] == pytest.approx(2 / 3)
     uav = tmp_path / "uavtrack112"
@@ -156,12 +163,15 @@ def test_pytracking_refuses_nan_ground_truth_outside_uav_sets_and_got10k_refuses
         score_folders([lasot / "results" / "float"], load_dataset("lasot", lasot), "got10k")
 
 
-@pytest.mark.parametrize("row, message", [
-    ("1,2,nan,4", r"line 3: w is NaN \(1,2,nan,4\)"),
-    ("nan,nan,nan,nan", r"line 3: x, y, w and h are NaN"),
-    ("1,2,-3,4", r"line 3: w is negative \(-3\) \(1,2,-3,4\)"),
-    ("1,inf,3,-4", r"line 3: y is infinite; h is negative \(-4\)"),
-])
+@pytest.mark.parametrize(
+    "row, message",
+    [
+        ("1,2,nan,4", r"line 3: w is NaN \(1,2,nan,4\)"),
+        ("nan,nan,nan,nan", r"line 3: x, y, w and h are NaN"),
+        ("1,2,-3,4", r"line 3: w is negative \(-3\) \(1,2,-3,4\)"),
+        ("1,inf,3,-4", r"line 3: y is infinite; h is negative \(-4\)"),
+    ],
+)
 def test_pytracking_errors_say_what_is_wrong_with_the_line(tmp_path, row, message):
     uav123_official(tmp_path, ["uav6"])
     lines = ["10,20,30,40"] * 109

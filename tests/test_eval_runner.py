@@ -1,5 +1,6 @@
 """The evaluation runner with an injected fake tracker (serial and spawned workers), and end to end with the real
 ONNX Tracker on a toy dataset."""
+
 from pathlib import Path
 
 import numpy as np
@@ -108,8 +109,9 @@ def test_real_onnx_tracker_end_to_end(tmp_path, red_onnx):
         per_sequence_folders(root, {name: gt}, images=frames)
     results = tmp_path / "results" / "red"
     common = ["--dataset", "uav123_10fps", "--root", str(root), "--sequences", "uav6,uav2"]
-    out = run_cli(main, ["run", str(red_onnx), *common, "--workers", "2", "--threads", "2", "--results", str(results),
-                         "--quiet"])
+    out = run_cli(
+        main, ["run", str(red_onnx), *common, "--workers", "2", "--threads", "2", "--results", str(results), "--quiet"]
+    )
     assert out.exit_code == 0, out.output
     assert "ran 2 sequences (40 frames" in out.output
     assert _read(results / "uav6.txt").shape == (20, 4) and _read(results / "uav2.txt").shape == (20, 4)
@@ -131,7 +133,10 @@ def test_frame_of_another_size_names_its_file(tmp_path, red_onnx):
     per_sequence_folders(tmp_path / "data", {"uav2": gt}, images=frames)
     sequence = load_dataset("uav123", tmp_path / "data", ["uav2"])["uav2"]
     cv2.imwrite(sequence.frames[3], cv2.resize(frames[3], (160, 120)))
-    with pytest.raises(CGTrackError, match=rf"sequence 'uav2': {re.escape(sequence.frames[3])}: frame size changed "
-                                           r"mid-sequence: 160x120 \(WxH\)"):
+    with pytest.raises(
+        CGTrackError,
+        match=rf"sequence 'uav2': {re.escape(sequence.frames[3])}: frame size changed "
+        r"mid-sequence: 160x120 \(WxH\)",
+    ):
         run_sequences([sequence], TrackerFactory(str(red_onnx)), tmp_path / "results", threads=1, progress=False)
     assert list((tmp_path / "results").iterdir()) == []

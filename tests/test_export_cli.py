@@ -1,4 +1,5 @@
 """cgtrack-export command line: one-line errors, no traceback, nothing written; the happy path."""
+
 from __future__ import annotations
 
 import os
@@ -36,17 +37,20 @@ def sane_checkpoint(sane_t_model, tmp_path_factory):
     return path
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--variant", "x"], "unknown variant 'x'"),
-    (["--format", "tflite"], "unknown format 'tflite'"),
-    (["--opset", "abc"], "'abc' is not a valid integer"),
-    (["--opset", "11"], "opset 11 not supported"),
-    (["--format", "torchscript", "--opencv"], "--opencv needs --format onnx"),
-    (["--checkpoint", "missing.pth"], "checkpoint missing.pth: no such file"),
-    (["--output", "no_such_dir/m.onnx"], "does not exist"),
-    (["--atol", "0"], "must be positive"),
-    (["--bogus"], "No such option"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--variant", "x"], "unknown variant 'x'"),
+        (["--format", "tflite"], "unknown format 'tflite'"),
+        (["--opset", "abc"], "'abc' is not a valid integer"),
+        (["--opset", "11"], "opset 11 not supported"),
+        (["--format", "torchscript", "--opencv"], "--opencv needs --format onnx"),
+        (["--checkpoint", "missing.pth"], "checkpoint missing.pth: no such file"),
+        (["--output", "no_such_dir/m.onnx"], "does not exist"),
+        (["--atol", "0"], "must be positive"),
+        (["--bogus"], "No such option"),
+    ],
+)
 def test_bad_arguments_give_one_line_errors_and_write_nothing(args, needle, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     code, _, err = run_cli(args, capsys)
@@ -73,8 +77,9 @@ def test_unreadable_checkpoint(tmp_path, capsys, seed):
 
 
 def test_checkpoint_of_another_variant(sane_checkpoint, tmp_path, capsys):
-    code, _, err = run_cli(["--variant", "s", "--checkpoint", str(sane_checkpoint),
-                            "--output", str(tmp_path / "m.onnx")], capsys)
+    code, _, err = run_cli(
+        ["--variant", "s", "--checkpoint", str(sane_checkpoint), "--output", str(tmp_path / "m.onnx")], capsys
+    )
     assert_one_line_error(code, err, str(sane_checkpoint))
     assert list(tmp_path.iterdir()) == []
 
@@ -110,6 +115,6 @@ def test_counts_table_matches_the_paper_rows():
     lines = list(rows(macs=False, variants=["t"]))  # B rows build 41 M-parameter models: the --counts run shows them
     body = {line[:30].strip(): line for line in lines[1:-1]}
     assert len(body) == 6
-    for name, line in body.items():
+    for line in body.values():
         assert " ok" in line, line  # visible params equal the paper's exactly (docs/design.md, Counts)
     assert "10,001,205" in body["CGTrack-T concat_se eg2"]

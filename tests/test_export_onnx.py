@@ -3,6 +3,7 @@
 The model is CGTrack-T with seeded random weights and calibrated BatchNorm statistics (conftest sane_t_model);
 it is exported once per session (conftest exported_sane_t). Extra exports here use only two validation inputs.
 """
+
 from __future__ import annotations
 
 import copy
@@ -14,10 +15,10 @@ import pytest
 import torch
 from onnx import TensorProto, helper
 
+from cgtrack_deploy.atomic import check_output_path
 from cgtrack_deploy.errors import MetadataError, OutputPathError, ValidationError
 from cgtrack_deploy.export import export_model, onnx_export
 from cgtrack_deploy.export import validate as validation
-from cgtrack_deploy.atomic import check_output_path
 from cgtrack_deploy.metadata import ModelContract
 
 # CGTrack-T Conv calls unfused: patch embedding 4 convs x 2 images, 2 Residual-SE blocks x 2 convs, the reduce
@@ -40,10 +41,15 @@ def dims(value_info):
 def test_graph_inputs_outputs_opset_and_single_file(exported_sane_t):
     path, report = exported_sane_t
     model = onnx.load(str(path))
-    assert [(i.name, dims(i)) for i in model.graph.input] == [("template", [1, 3, 128, 128]),
-                                                              ("search", [1, 3, 256, 256])]
-    assert [(o.name, dims(o)) for o in model.graph.output] == [("score", [1, 1, 16, 16]), ("offset", [1, 2, 16, 16]),
-                                                               ("size", [1, 2, 16, 16])]
+    assert [(i.name, dims(i)) for i in model.graph.input] == [
+        ("template", [1, 3, 128, 128]),
+        ("search", [1, 3, 256, 256]),
+    ]
+    assert [(o.name, dims(o)) for o in model.graph.output] == [
+        ("score", [1, 1, 16, 16]),
+        ("offset", [1, 2, 16, 16]),
+        ("size", [1, 2, 16, 16]),
+    ]
     assert all(i.elem_type == TensorProto.FLOAT for i in (v.type.tensor_type for v in model.graph.input))
     assert {o.domain or "": o.version for o in model.opset_import}[""] == 17
     assert not any(init.data_location == TensorProto.EXTERNAL for init in model.graph.initializer)
@@ -65,8 +71,13 @@ def test_graph_has_no_batchnorm_constant_biases_and_shared_gate_and_context_conv
     # each EG level: gate and context are two 1x1 Convs of 3 groups (one per branch) reading the same input,
     # each with ratio * c_in outputs per branch
     inits = {i.name: list(i.dims) for i in model.graph.initializer}
-    grouped = [n for n in model.graph.node if n.op_type == "Conv" and inits[n.input[1]][2:] == [1, 1]
-               and {a.name: a.i for a in n.attribute}.get("group") == 3]
+    grouped = [
+        n
+        for n in model.graph.node
+        if n.op_type == "Conv"
+        and inits[n.input[1]][2:] == [1, 1]
+        and {a.name: a.i for a in n.attribute}.get("group") == 3
+    ]
     by_input = {}
     for n in grouped:
         by_input.setdefault(n.input[0], []).append(inits[n.input[1]])
@@ -90,8 +101,13 @@ def test_graph_checks_fail_on_an_unfused_export(sane_t_model, tmp_path):
 def test_graph_checks_flag_a_gather_over_a_constant_table():
     table = helper.make_tensor("attention_biases", TensorProto.FLOAT, [4, 3], np.zeros(12).tolist())
     idx = helper.make_tensor("idx", TensorProto.INT64, [2, 2], [0, 1, 2, 1])
-    graph = helper.make_graph([helper.make_node("Gather", ["attention_biases", "idx"], ["bias"], axis=1)], "g", [],
-                              [helper.make_tensor_value_info("bias", TensorProto.FLOAT, [4, 2, 2])], [table, idx])
+    graph = helper.make_graph(
+        [helper.make_node("Gather", ["attention_biases", "idx"], ["bias"], axis=1)],
+        "g",
+        [],
+        [helper.make_tensor_value_info("bias", TensorProto.FLOAT, [4, 2, 2])],
+        [table, idx],
+    )
     failures = onnx_export.graph_checks(helper.make_model(graph), expected_convs=0)
     assert len(failures) == 1 and "constant table" in failures[0]
 
@@ -140,8 +156,15 @@ def test_report_lists_node_counts_size_timings_and_parity(exported_sane_t):
     assert report["file_bytes"] == path.stat().st_size
     assert {"export", "simplify", "validate", "total"} <= set(report["timings_s"])
     text = report.format()
-    for needle in ("HardSwish", "onnxsim", "file size", "MB", "validation against the unfused", "synthetic-crop#1",
-                   "argmax"):
+    for needle in (
+        "HardSwish",
+        "onnxsim",
+        "file size",
+        "MB",
+        "validation against the unfused",
+        "synthetic-crop#1",
+        "argmax",
+    ):
         assert needle in text
     assert report["random_weights"] is True
 
@@ -154,6 +177,7 @@ def _perturbed_fuser(delta):
         with torch.no_grad():  # the shared output conv's channels: score 0, offset 1-2, size 3-4
             fused.head.out.bias[:3].add_(delta)
         return fused
+
     return fuse
 
 
@@ -216,8 +240,11 @@ def test_near_tie_argmax_flip_is_reported_not_failed():
 
 
 def test_nan_output_fails_validation():
-    ref = {"score": np.full((1, 1, 16, 16), 0.5, np.float32), "offset": np.zeros((1, 2, 16, 16), np.float32),
-           "size": np.full((1, 2, 16, 16), 0.2, np.float32)}
+    ref = {
+        "score": np.full((1, 1, 16, 16), 0.5, np.float32),
+        "offset": np.zeros((1, 2, 16, 16), np.float32),
+        "size": np.full((1, 2, 16, 16), 0.2, np.float32),
+    }
     got = dict(ref, size=np.full((1, 2, 16, 16), np.nan, np.float32))
     _, failures = validation.compare_sample("nan", ref, got, atol=1e-4, box_tol_px=0.01, search_size=256)
     assert any("size max abs error nan" in f for f in failures) and any("decoded box" in f for f in failures)
@@ -232,6 +259,7 @@ def test_existing_output_needs_force_and_failures_leave_it_untouched(sane_t_mode
 
     def broken_simplify(model):
         raise RuntimeError("simulated crash in the middle of the export")
+
     monkeypatch.setattr(onnx_export, "simplify_model", broken_simplify)
     with pytest.raises(RuntimeError, match="simulated"):
         export_model(sane_t_model, out, force=True, samples=[])
@@ -251,8 +279,12 @@ def test_output_path_checks(tmp_path):
 
 
 def test_bad_arguments_are_refused_before_any_work(sane_t_model, tmp_path):
-    for kwargs, message in ((dict(fmt="tflite"), "unknown format"), (dict(layout="nchw"), "unknown layout"),
-                            (dict(opset=11), "opset 11"), (dict(fmt="torchscript", layout="opencv"), "only")):
+    for kwargs, message in (
+        (dict(fmt="tflite"), "unknown format"),
+        (dict(layout="nchw"), "unknown layout"),
+        (dict(opset=11), "opset 11"),
+        (dict(fmt="torchscript", layout="opencv"), "only"),
+    ):
         with pytest.raises(ValueError, match=message):
             export_model(sane_t_model, tmp_path / "m.onnx", **kwargs)
     assert list(tmp_path.iterdir()) == []

@@ -6,6 +6,7 @@ branch whose map depends on the crop with clear peaks, constant known offset/siz
 flat score maps whose argmax is a coin toss between near-equal cells; comparing two trackers on those would
 compare noise.
 """
+
 from __future__ import annotations
 
 import math
@@ -40,7 +41,9 @@ def test_opencv_graph_names_shapes_and_metadata(opencv_export):
     path, _, report = opencv_export
     graph = onnx.load(str(path)).graph
     assert [(i.name, [d.dim_value for d in i.type.tensor_type.shape.dim]) for i in graph.input] == [
-        ("template", [1, 3, 128, 128]), ("search", [1, 3, 256, 256])]
+        ("template", [1, 3, 128, 128]),
+        ("search", [1, 3, 256, 256]),
+    ]
     outputs = {o.name: [d.dim_value for d in o.type.tensor_type.shape.dim] for o in graph.output}
     assert outputs == {"output1": [1, 1, 16, 16], "output2": [1, 2, 16, 16], "output3": [1, 2, 16, 16]}
     props = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
@@ -87,6 +90,7 @@ def test_validation_catches_a_fold_without_the_mean_offset(opencv_export, tmp_pa
     monkeypatch.setattr(opencv, "bgr_fold_constants", lambda *a: (np.zeros(3), real(*a)[1]))
     out = tmp_path / "bad.onnx"
     from cgtrack_deploy.export.validate import image_samples
+
     with pytest.raises(ValidationError) as err:
         export_model(model, out, layout="opencv", samples=image_samples(1, 3))
     assert any("score max abs error" in f for f in err.value.failures)

@@ -4,6 +4,7 @@ contract's precision fields, the int8 gate's failure path, and the runtime CLIs 
 Models: the decisive random CGTrack-T of tests/helpers/export_models.py (input-driven score peaks, known constant
 boxes). The accuracy gate on a model that really tracks is tests/test_precision_trained.py.
 """
+
 from __future__ import annotations
 
 import json
@@ -26,17 +27,20 @@ from helpers.cli import run_cli
 from helpers.export_models import decisive_model
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--precision", "int8", "--format", "torchscript"], "precision int8 is only available for ONNX"),
-    (["--precision", "fp16", "--format", "torchscript"], "precision fp16 is only available for ONNX"),
-    (["--precision", "int8", "--opencv"], "runs a QDQ int8 graph with int8 arithmetic of its own"),
-    (["--precision", "fp16", "--opencv"], "cannot run the fp16 graph"),
-    (["--precision", "int8", "--calibration", "nowhere/clip.mp4@1,2,3,4"], "does not exist"),
-    (["--precision", "int8", "--calibration", "synthetic@1,2"], "the part after '@' must be the init box"),
-    (["--precision", "int8", "--calibration-frames", "0"], "--calibration-frames 0: need at least 1"),
-    (["--precision", "int8", "--gate-clips", "0"], "need at least 1 clip"),
-    (["--precision", "int4"], "Invalid value for '--precision'"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--precision", "int8", "--format", "torchscript"], "precision int8 is only available for ONNX"),
+        (["--precision", "fp16", "--format", "torchscript"], "precision fp16 is only available for ONNX"),
+        (["--precision", "int8", "--opencv"], "runs a QDQ int8 graph with int8 arithmetic of its own"),
+        (["--precision", "fp16", "--opencv"], "cannot run the fp16 graph"),
+        (["--precision", "int8", "--calibration", "nowhere/clip.mp4@1,2,3,4"], "does not exist"),
+        (["--precision", "int8", "--calibration", "synthetic@1,2"], "the part after '@' must be the init box"),
+        (["--precision", "int8", "--calibration-frames", "0"], "--calibration-frames 0: need at least 1"),
+        (["--precision", "int8", "--gate-clips", "0"], "need at least 1 clip"),
+        (["--precision", "int4"], "Invalid value for '--precision'"),
+    ],
+)
 def test_bad_precision_arguments_are_one_line_errors(tmp_path, args, message):
     out = tmp_path / "model.onnx"
     result = run_cli(export_main, args + ["--output", out])
@@ -103,14 +107,29 @@ def test_track_and_eval_clis_run_fp16_and_int8_files(fp16_export, int8_unchecked
     box = ",".join(str(v) for v in gt[0])
     for path in (fp16_export[0], int8_unchecked[0]):
         out = tmp_path / f"{path.stem}.txt"
-        result = run_cli(track_main, [path, "--frames", folder, "--init", box, "--output", out, "--threads", "1",
-                                      "--quiet"])
+        result = run_cli(
+            track_main, [path, "--frames", folder, "--init", box, "--output", out, "--threads", "1", "--quiet"]
+        )
         assert result.exit_code == 0, result.output
         rows = out.read_text().splitlines()
         assert len(rows) == len(frames) and all(len(r.split(",")) == 5 for r in rows)
         results = tmp_path / "results" / path.stem
-        result = run_cli(eval_main, ["run", path, "--dataset", "otb", "--root", tmp_path / "OTB100", "--results",
-                                     results, "--threads", "1", "--quiet"])
+        result = run_cli(
+            eval_main,
+            [
+                "run",
+                path,
+                "--dataset",
+                "otb",
+                "--root",
+                tmp_path / "OTB100",
+                "--results",
+                results,
+                "--threads",
+                "1",
+                "--quiet",
+            ],
+        )
         assert result.exit_code == 0, result.output
         assert len((results / "Clip.txt").read_text().splitlines()) == len(frames)
 
@@ -146,8 +165,15 @@ def test_int8_contract_says_what_the_file_is(int8_unchecked):
 def test_int8_gate_failure_writes_nothing_or_the_failed_file(model, tmp_path):
     from cgtrack_deploy.export import export_model
 
-    settings = dict(fmt="onnx", precision="int8", calibration_frames=4, gate_clips=1, gate_frames=4,
-                    gate_thresholds=GateThresholds(min_mean_iou=1.01), fallback_blocks=1)
+    settings = dict(
+        fmt="onnx",
+        precision="int8",
+        calibration_frames=4,
+        gate_clips=1,
+        gate_frames=4,
+        gate_thresholds=GateThresholds(min_mean_iou=1.01),
+        fallback_blocks=1,
+    )
     path = tmp_path / "cgtrack_t_int8.onnx"
     with pytest.raises(ValidationError) as err:
         export_model(model, path, **settings)

@@ -1,4 +1,5 @@
 """TorchScript export: traced fused model, contract in _extra_files, reloaded and validated."""
+
 from __future__ import annotations
 
 import warnings

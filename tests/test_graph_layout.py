@@ -5,6 +5,7 @@ The exporter's promise is a graph onnxruntime has little to do on: backbone toke
 Conv, and an EG head that stays in onnxruntime's blocked NCHWc layout from the first head conv to the last.
 These tests read the file and the optimised model onnxruntime saves (SessionOptions.optimized_model_filepath).
 """
+
 from __future__ import annotations
 
 from collections import Counter

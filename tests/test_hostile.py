@@ -4,6 +4,7 @@ warning) and leaves no wrong result and no temporary file behind.
 
 The disk-full cases mount a small tmpfs (root on Linux) and are skipped with the reason where that is not possible.
 """
+
 from __future__ import annotations
 
 import copy
@@ -22,8 +23,19 @@ from cgtrack_deploy.synthetic import make_clip
 from cgtrack_deploy.track_cli import main as track_main
 from cgtrack_deploy.tracker import Tracker
 from helpers.cli import run_cli
-from helpers.hostile import (edit_field, fill, hidden_files, nan_on_glare, rewrite_metadata,
-                             set_initializer_nan, small_tmpfs, start_cli, swap_output_names, wait_for, write_video)
+from helpers.hostile import (
+    edit_field,
+    fill,
+    hidden_files,
+    nan_on_glare,
+    rewrite_metadata,
+    set_initializer_nan,
+    small_tmpfs,
+    start_cli,
+    swap_output_names,
+    wait_for,
+    write_video,
+)
 
 N_FRAMES = 12
 
@@ -73,31 +85,44 @@ def error_line(result, prog="cgtrack-track"):
 # --- 1. a model file proves its own contract --------------------------------------------------------------------
 CONTRACT_EDITS = {  # caught by the strict contract: (how to edit, the error names)
     "decode as a list": (lambda s, d: rewrite_metadata(s, d, {"decode": "[1, 2]"}), "cgtrack.decode=[1, 2]"),
-    "inputs as a string": (lambda s, d: rewrite_metadata(s, d, {"inputs": '"template,search"'}),
-                           "cgtrack.inputs='template,search'"),
-    "lost_threshold abc": (lambda s, d: edit_field(s, d, "decode", lambda v: {**v, "lost_threshold": "abc"}),
-                           "cgtrack.decode.lost_threshold='abc'"),
+    "inputs as a string": (
+        lambda s, d: rewrite_metadata(s, d, {"inputs": '"template,search"'}),
+        "cgtrack.inputs='template,search'",
+    ),
+    "lost_threshold abc": (
+        lambda s, d: edit_field(s, d, "decode", lambda v: {**v, "lost_threshold": "abc"}),
+        "cgtrack.decode.lost_threshold='abc'",
+    ),
     "NaN factor": (lambda s, d: rewrite_metadata(s, d, {"search_factor": "NaN"}), "cgtrack.search_factor='NaN'"),
-    "infinite factor": (lambda s, d: rewrite_metadata(s, d, {"template_factor": "1e999"}),
-                        "cgtrack.template_factor=Infinity"),
+    "infinite factor": (
+        lambda s, d: rewrite_metadata(s, d, {"template_factor": "1e999"}),
+        "cgtrack.template_factor=Infinity",
+    ),
     "schema_version": (lambda s, d: rewrite_metadata(s, d, {"schema_version": "1"}), "cgtrack.schema_version=1"),
     "unknown variant": (lambda s, d: rewrite_metadata(s, d, {"variant": '"xl"'}), "cgtrack.variant='xl'"),
-    "opset unequal to the graph's": (lambda s, d: rewrite_metadata(s, d, {"opset": "16"}),
-                                     "cgtrack.opset=16, but the graph is opset 17"),
-    "channel_order deleted": (lambda s, d: rewrite_metadata(s, d, delete=["channel_order"]),
-                              "lacks field(s) cgtrack.channel_order"),
+    "opset unequal to the graph's": (
+        lambda s, d: rewrite_metadata(s, d, {"opset": "16"}),
+        "cgtrack.opset=16, but the graph is opset 17",
+    ),
+    "channel_order deleted": (
+        lambda s, d: rewrite_metadata(s, d, delete=["channel_order"]),
+        "lacks field(s) cgtrack.channel_order",
+    ),
     "unknown field": (lambda s, d: rewrite_metadata(s, d, {"colour": '"red"'}), "unknown field(s) cgtrack.colour"),
 }
 SELF_TEST_EDITS = {  # a contract that is valid but not this file's: only running it shows it
-    "offset and size swapped": lambda s, d: edit_field(s, d, "outputs", lambda o: swap_output_names(o, "offset", "size")),
+    "offset and size swapped": lambda s, d: edit_field(
+        s, d, "outputs", lambda o: swap_output_names(o, "offset", "size")
+    ),
     "channel_order changed": lambda s, d: edit_field(s, d, "channel_order", lambda c: "BGR" if c == "RGB" else "RGB"),
     "mean changed": lambda s, d: edit_field(s, d, "mean", lambda m: [m[0] + 0.05, m[1], m[2]]),
     "std changed": lambda s, d: edit_field(s, d, "std", lambda v: [1.0, 1.0, 1.0]),
     "search_factor changed": lambda s, d: edit_field(s, d, "search_factor", lambda v: v * 1.1),
     "template_factor changed": lambda s, d: edit_field(s, d, "template_factor", lambda v: v * 1.1),
     "window changed": lambda s, d: edit_field(s, d, "decode", lambda v: {**v, "window": "none"}),
-    "tolerance loosened": lambda s, d: edit_field(s, d, "self_test",
-                                                  lambda v: {**v, "tolerance": {"box_px": 1e9, "score": 1e9}}),
+    "tolerance loosened": lambda s, d: edit_field(
+        s, d, "self_test", lambda v: {**v, "tolerance": {"box_px": 1e9, "score": 1e9}}
+    ),
 }
 RED_BLIND = {"template_factor changed"}  # the red-blob detector ignores its template by construction
 
@@ -140,11 +165,17 @@ def test_real_model_contract_edits(exported_sane_t, tmp_path):
         assert names in str(info.value), case
 
 
-@pytest.mark.parametrize("edit, names", [
-    (lambda s, d: edit_field(s, d, "channel_order", lambda c: "RGB"), "cgtrack.channel_order='RGB'"),
-    (lambda s, d: rewrite_metadata(s, d, delete=["channel_order"]), "lacks field(s) cgtrack.channel_order"),
-    (lambda s, d: edit_field(s, d, "outputs", lambda o: swap_output_names(o, "offset", "size")), "cgtrack.outputs="),
-])
+@pytest.mark.parametrize(
+    "edit, names",
+    [
+        (lambda s, d: edit_field(s, d, "channel_order", lambda c: "RGB"), "cgtrack.channel_order='RGB'"),
+        (lambda s, d: rewrite_metadata(s, d, delete=["channel_order"]), "lacks field(s) cgtrack.channel_order"),
+        (
+            lambda s, d: edit_field(s, d, "outputs", lambda o: swap_output_names(o, "offset", "size")),
+            "cgtrack.outputs=",
+        ),
+    ],
+)
 def test_edited_opencv_file_is_refused(edit, names, red_opencv, frames_dir, init, tmp_path):
     assert Tracker.from_file(red_opencv, threads=1).contract.channel_order == "BGR"  # the unedited file loads
     path = edit(red_opencv, tmp_path / "edited.onnx")
@@ -179,8 +210,16 @@ def test_eval_reports_on_a_full_disk(tmp_path):
 
     gts = uav123_official(tmp_path / "data", ["uav2"])
     write_boxes(tmp_path / "res" / "t" / "uav2.txt", gts["uav2"])
-    common = ["score", tmp_path / "res" / "t", "--dataset", "uav123", "--root", tmp_path / "data", "--sequences",
-              "uav2"]
+    common = [
+        "score",
+        tmp_path / "res" / "t",
+        "--dataset",
+        "uav123",
+        "--root",
+        tmp_path / "data",
+        "--sequences",
+        "uav2",
+    ]
     with small_tmpfs(tmp_path, "256k") as disk:
         fill(disk, leave=0)
         for option in ("--json", "--markdown"):
@@ -193,8 +232,18 @@ def test_eval_reports_on_a_full_disk(tmp_path):
 
 def test_render_that_opencv_cannot_write_is_not_published(red_onnx, frames_dir, init, tmp_path):
     # OpenCV opens an image-sequence writer for .png and then fails every frame after the first
-    result = track(red_onnx, "--frames", frames_dir, "--init", init, "--render", tmp_path / "render.png",
-                   "--output", tmp_path / "r.txt", "--quiet")
+    result = track(
+        red_onnx,
+        "--frames",
+        frames_dir,
+        "--init",
+        init,
+        "--render",
+        tmp_path / "render.png",
+        "--output",
+        tmp_path / "r.txt",
+        "--quiet",
+    )
     assert "render.png: cannot write the video" in error_line(result)
     assert list(tmp_path.iterdir()) == []
 
@@ -211,8 +260,9 @@ def test_video_writer_reads_the_finished_file_back(tmp_path, clip):
     (partial,) = hidden_files(tmp_path)
     with open(partial, "r+b") as handle:  # what a disk that lost the end of the file leaves
         handle.truncate(os.path.getsize(partial) // 2)
-    with pytest.raises(OutputPathError, match=f"{target}: cannot write the video: the finished file cannot be "
-                                              f"read back"):
+    with pytest.raises(
+        OutputPathError, match=f"{target}: cannot write the video: the finished file cannot be read back"
+    ):
         writer.close()
     assert list(tmp_path.iterdir()) == []
     with AtomicVideoWriter(target, 25.0, (320, 240)) as good:
@@ -405,17 +455,32 @@ def test_sigterm_during_track(red_onnx, tmp_path):
     video = write_video(tmp_path / "long.avi", frames)
     out = tmp_path / "out"
     out.mkdir()
-    process = start_cli("cgtrack_deploy.track_cli", [red_onnx, "--video", video, "--init",
-                                                     ",".join(f"{v:g}" for v in gt[0]), "--output", out / "r.txt",
-                                                     "--render", out / "r.mp4", "--threads", 1, "--quiet"])
+    process = start_cli(
+        "cgtrack_deploy.track_cli",
+        [
+            red_onnx,
+            "--video",
+            video,
+            "--init",
+            ",".join(f"{v:g}" for v in gt[0]),
+            "--output",
+            out / "r.txt",
+            "--render",
+            out / "r.mp4",
+            "--threads",
+            1,
+            "--quiet",
+        ],
+    )
     assert wait_for(lambda: len(hidden_files(out)) == 2, 60, process), process.communicate()
     _terminate(process, out)
     assert list(out.iterdir()) == []
 
 
 def test_sigterm_during_export(tmp_path):
-    process = start_cli("cgtrack_deploy.export.cli", ["--output", tmp_path / "m.onnx", "--no-simplify",
-                                                      "--no-validate"])
+    process = start_cli(
+        "cgtrack_deploy.export.cli", ["--output", tmp_path / "m.onnx", "--no-simplify", "--no-validate"]
+    )
     assert wait_for(lambda: any(".tmp" in p for p in hidden_files(tmp_path)), 120, process), process.communicate()
     _terminate(process, tmp_path)
     assert list(tmp_path.iterdir()) == []
@@ -426,18 +491,40 @@ def test_sigterm_during_eval_run_stops_the_workers(red_onnx, tmp_path):
 
     from helpers.eval_datasets import per_sequence_folders
 
-    clips = {"uav2": make_clip(8, seed=1, size=(240, 320), target="red"),
-             "uav5": make_clip(300, seed=2, size=(240, 320), target="red")}
+    clips = {
+        "uav2": make_clip(8, seed=1, size=(240, 320), target="red"),
+        "uav5": make_clip(300, seed=2, size=(240, 320), target="red"),
+    }
     for name, (frames, gt) in clips.items():
         per_sequence_folders(tmp_path / "data", {name: gt}, images=frames)
     results = tmp_path / "results"
-    process = start_cli("cgtrack_deploy.evaluation.cli", [
-        "run", red_onnx, "--dataset", "uav123", "--root", tmp_path / "data", "--sequences", "uav2,uav5",
-        "--workers", 2, "--threads", 2, "--results", results, "--quiet"])
+    process = start_cli(
+        "cgtrack_deploy.evaluation.cli",
+        [
+            "run",
+            red_onnx,
+            "--dataset",
+            "uav123",
+            "--root",
+            tmp_path / "data",
+            "--sequences",
+            "uav2,uav5",
+            "--workers",
+            2,
+            "--threads",
+            2,
+            "--results",
+            results,
+            "--quiet",
+        ],
+    )
     # the short sequence is finished while the long one is being tracked in the other worker
     assert wait_for(lambda: (results / "uav2.txt").exists(), 120, process), process.communicate()
-    workers = [child for child in psutil.Process(process.pid).children(recursive=True)
-               if "resource_tracker" not in " ".join(child.cmdline())]
+    workers = [
+        child
+        for child in psutil.Process(process.pid).children(recursive=True)
+        if "resource_tracker" not in " ".join(child.cmdline())
+    ]
     assert workers
     _terminate(process, results)
     _, alive = psutil.wait_procs(workers, timeout=10)  # the command waited for them: they are gone already
@@ -446,17 +533,29 @@ def test_sigterm_during_eval_run_stops_the_workers(red_onnx, tmp_path):
 
 
 def test_temp_file_opened_before_a_late_argument_error_is_removed(red_onnx, frames_dir, init, tmp_path):
-    result = track(red_onnx, "--frames", frames_dir, "--init", init, "--output", tmp_path / "r.txt", "--render",
-                   tmp_path / "out.xyz")
+    result = track(
+        red_onnx,
+        "--frames",
+        frames_dir,
+        "--init",
+        init,
+        "--output",
+        tmp_path / "r.txt",
+        "--render",
+        tmp_path / "out.xyz",
+    )
     assert "out.xyz: OpenCV cannot open an mp4v video writer" in error_line(result)
     assert list(tmp_path.iterdir()) == []
 
 
 # --- 7. no traceback anywhere -----------------------------------------------------------------------------------
-@pytest.mark.parametrize("box, message", [
-    ("0,0,1e200,1e200", "too large to crop"),
-    ("-3000000000,10,3000000050,30", None),  # far outside on the left, still overlapping: tracked and drawn
-])
+@pytest.mark.parametrize(
+    "box, message",
+    [
+        ("0,0,1e200,1e200", "too large to crop"),
+        ("-3000000000,10,3000000050,30", None),  # far outside on the left, still overlapping: tracked and drawn
+    ],
+)
 def test_absurd_init_boxes(red_onnx, frames_dir, box, message, tmp_path):
     result = track(red_onnx, "--frames", frames_dir, "--init", box, "--render", tmp_path / "r.mp4", "--quiet")
     if message:
@@ -525,8 +624,10 @@ def test_annotation_file_that_is_not_utf8(tmp_path):
     anno = tmp_path / "data" / "anno" / "UAV123" / "uav2.txt"
     anno.write_bytes(anno.read_bytes().replace(b"30", b"3\xff", 1))
     write_boxes(tmp_path / "res" / "t" / "uav2.txt", gts["uav2"])
-    result = run_cli(eval_main, ["score", tmp_path / "res" / "t", "--dataset", "uav123", "--root", tmp_path / "data",
-                                 "--sequences", "uav2"])
+    result = run_cli(
+        eval_main,
+        ["score", tmp_path / "res" / "t", "--dataset", "uav123", "--root", tmp_path / "data", "--sequences", "uav2"],
+    )
     assert f"{anno} line 1" in error_line(result, "cgtrack-eval")
 
 
@@ -541,11 +642,11 @@ class _Open:
         return (open, ("pwned", "w"))
 
 
-@pytest.mark.parametrize("payload, named", [(_System(), f"{os.system.__module__}.system"),
-                                            (_Open(), f"{open.__module__}.open")])
+@pytest.mark.parametrize(
+    "payload, named", [(_System(), f"{os.system.__module__}.system"), (_Open(), f"{open.__module__}.open")]
+)
 @pytest.mark.parametrize("legacy", [False, True])
-def test_checkpoint_that_would_run_code_is_refused_for_that_reason(payload, named, legacy, tmp_path,
-                                                                   monkeypatch):
+def test_checkpoint_that_would_run_code_is_refused_for_that_reason(payload, named, legacy, tmp_path, monkeypatch):
     import torch
 
     from cgtrack_deploy.errors import CheckpointError
@@ -582,7 +683,23 @@ def test_threads_above_the_usable_cores_warn(red_onnx, frames_dir, init, tmp_pat
 
     frames, gt = make_clip(4, seed=1, size=(240, 320), target="red")
     per_sequence_folders(tmp_path / "data", {"uav2": gt}, images=frames)
-    result = run_cli(eval_main, ["run", red_onnx, "--dataset", "uav123", "--root", tmp_path / "data", "--sequences",
-                                 "uav2", "--threads", too_many, "--results", tmp_path / "res", "--quiet"])
+    result = run_cli(
+        eval_main,
+        [
+            "run",
+            red_onnx,
+            "--dataset",
+            "uav123",
+            "--root",
+            tmp_path / "data",
+            "--sequences",
+            "uav2",
+            "--threads",
+            too_many,
+            "--results",
+            tmp_path / "res",
+            "--quiet",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert f"cgtrack-eval: warning: --threads {too_many} is more than" in result.output

@@ -7,6 +7,7 @@ fresh virtual environment that sees this environment's dependencies but not its 
 hook would find the sources whatever the path). A sitecustomize module on PYTHONPATH makes every process of the
 run say at exit where it imported cgtrack_deploy from.
 """
+
 from __future__ import annotations
 
 import json
@@ -54,8 +55,10 @@ def installed(tmp_path_factory):
         else:
             src.mkdir(exist_ok=True)
             shutil.copy2(source, src / name)
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--wheel-dir", root / "wheel",
-          src], cwd=src)
+    _run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--wheel-dir", root / "wheel", src],
+        cwd=src,
+    )
     (wheel,) = (root / "wheel").glob("cgtrack_deploy-*.whl")
     target = root / "target"
     _run([sys.executable, "-m", "pip", "install", "--no-deps", "--target", target, wheel])
@@ -89,9 +92,33 @@ def test_wheel_installs_the_package_data(installed):
 def test_installed_bench_runs_from_the_repository_root(installed, red_onnx, tmp_path):
     python, target, env = installed
     out = tmp_path / "bench.json"
-    result = _run([python, target / "bin" / "cgtrack-bench", "--model", red_onnx, "--backends", "onnxruntime",
-                   "--threads", "1", "--runs", "2", "--warmup", "0", "--parity-inputs", "1", "--tracker-frames", "2",
-                   "--gemm-size", "512", "--quiet", "--json", out], cwd=REPO, env=env)
+    result = _run(
+        [
+            python,
+            target / "bin" / "cgtrack-bench",
+            "--model",
+            red_onnx,
+            "--backends",
+            "onnxruntime",
+            "--threads",
+            "1",
+            "--runs",
+            "2",
+            "--warmup",
+            "0",
+            "--parity-inputs",
+            "1",
+            "--tracker-frames",
+            "2",
+            "--gemm-size",
+            "512",
+            "--quiet",
+            "--json",
+            out,
+        ],
+        cwd=REPO,
+        env=env,
+    )
     report = json.loads(out.read_text())
     assert report["environment"]["package_dir"] == str(target / "cgtrack_deploy")
     assert report["variants"]["t"]["threads"]["1"]["backends"]["onnxruntime fp32"]["latency"]["runs"] == 2
@@ -112,7 +139,23 @@ def test_installed_track_runs_from_the_repository_root(installed, red_onnx, tmp_
         cv2.imwrite(str(tmp_path / f"{i}.png"), frame)
     results = tmp_path / "out" / "boxes.txt"
     results.parent.mkdir()
-    result = _run([python, target / "bin" / "cgtrack-track", red_onnx, "--frames", tmp_path, "--init",
-                   ",".join(map(str, gt[0])), "--output", results, "--threads", "1", "--quiet"], cwd=REPO, env=env)
+    result = _run(
+        [
+            python,
+            target / "bin" / "cgtrack-track",
+            red_onnx,
+            "--frames",
+            tmp_path,
+            "--init",
+            ",".join(map(str, gt[0])),
+            "--output",
+            results,
+            "--threads",
+            "1",
+            "--quiet",
+        ],
+        cwd=REPO,
+        env=env,
+    )
     assert len(results.read_text().splitlines()) == 6
     assert set(_imported_from(result.stderr).values()) == {str(target / "cgtrack_deploy")}

@@ -1,9 +1,10 @@
 """Parameter and MAC counts of every configuration in the paper's tables, exactly (docs/design.md, Counts)."""
+
 import pytest
 
-from cgtrack_deploy.paper import HEAD_COUNTS, MODEL_COUNTS, SPLITS
 from cgtrack_deploy.models import build_cgtrack
 from cgtrack_deploy.models.counts import count_macs, count_params
+from cgtrack_deploy.paper import HEAD_COUNTS, MODEL_COUNTS, SPLITS
 
 
 @pytest.mark.parametrize("config", sorted(MODEL_COUNTS), ids=lambda c: "-".join(map(str, c)))
@@ -28,8 +29,10 @@ def test_head_params_exact(config):
 @pytest.mark.parametrize("variant", sorted(SPLITS))
 def test_backbone_fusion_head_split(variant):
     model = build_cgtrack(variant, quiet=True, calibrate=False)
-    got = {part: count_params(getattr(model, name))["visible"]
-           for part, name in (("backbone", "backbone"), ("fusion", "fusion"), ("head", "head"))}
+    got = {
+        part: count_params(getattr(model, name))["visible"]
+        for part, name in (("backbone", "backbone"), ("fusion", "fusion"), ("head", "head"))
+    }
     assert got == SPLITS[variant]
 
 

@@ -1,4 +1,5 @@
 """Forward shapes, ranges, seeding and the fused model's equivalence."""
+
 import warnings
 
 import pytest
@@ -34,9 +35,18 @@ def test_random_init_warns_and_is_reproducible():
     assert a.weights_info["source"] == "random-init" and a.weights_info["seed"] == 3
 
 
-@pytest.mark.parametrize("kwargs", [dict(variant="t"), dict(variant="s"), dict(variant="t", head="cbr"),
-                                    dict(variant="t", eg_ratio=3), dict(variant="t", fusion="add"),
-                                    dict(variant="t", fusion="concat")], ids=str)
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(variant="t"),
+        dict(variant="s"),
+        dict(variant="t", head="cbr"),
+        dict(variant="t", eg_ratio=3),
+        dict(variant="t", fusion="add"),
+        dict(variant="t", fusion="concat"),
+    ],
+    ids=str,
+)
 def test_fused_model_matches_unfused(kwargs):
     model = randomize_norms_and_biases(build_cgtrack(quiet=True, **kwargs))
     fused = fuse_model(model)
@@ -57,6 +67,7 @@ def test_fused_model_matches_unfused(kwargs):
 
 def test_fused_eg_head_shares_grouped_convs_and_keeps_gate_and_context_apart():
     from cgtrack_deploy.models.head import EGBlock, SharedEGBlock, SharedEGHead
+
     model = build_cgtrack("t", quiet=True)
     fused = fuse_model(model)
     assert isinstance(fused.head, SharedEGHead)
@@ -72,7 +83,7 @@ def test_fused_eg_head_shares_grouped_convs_and_keeps_gate_and_context_apart():
     role = 1
     eg = model.head.branches["offset"][2]
     hidden = eg.gate.out_channels
-    assert torch.equal(levels[2].gate.weight[role * hidden:(role + 1) * hidden], eg.gate.weight)
+    assert torch.equal(levels[2].gate.weight[role * hidden : (role + 1) * hidden], eg.gate.weight)
 
 
 def test_fused_model_has_constant_attention_bias():
@@ -83,6 +94,7 @@ def test_fused_model_has_constant_attention_bias():
 
 def test_subsample_picks_the_same_tokens_from_the_token_image():
     from cgtrack_deploy.models.attention import Subsample
+
     sub = Subsample(2, 16, 8)
     tokens = torch.randn(2, 16 * 16 + 8 * 8, 5)  # (B, N, C)
     image = tokens.transpose(1, 2).unsqueeze(2)  # (B, C, 1, N)
@@ -97,8 +109,11 @@ def test_fused_backbone_returns_the_unfused_maps():
     inputs = calibration_inputs(2, seed=3)
     with torch.no_grad():
         ref, out = model.backbone(*inputs), fused.backbone(*inputs)
-    assert [list(m.shape) for m in out] == [list(m.shape) for m in ref] == [[2, 128, 16, 16], [2, 256, 8, 8],
-                                                                            [2, 384, 4, 4]]
+    assert (
+        [list(m.shape) for m in out]
+        == [list(m.shape) for m in ref]
+        == [[2, 128, 16, 16], [2, 256, 8, 8], [2, 384, 4, 4]]
+    )
     for r, o in zip(ref, out):
         assert (r - o).abs().max().item() <= 1e-5 * max(1.0, r.abs().max().item())
 

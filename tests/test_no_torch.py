@@ -5,6 +5,7 @@ Each check runs in a fresh interpreter whose path starts with a folder of stand-
 ImportError (tests/helpers/blocked_imports.py), so `import torch` fails there, and in every process it spawns,
 exactly as on a device without PyTorch. The interpreters start in a temporary folder, away from the sources.
 """
+
 import json
 import textwrap
 
@@ -104,9 +105,24 @@ def test_track_cli_without_torch(blocker_dir, red_onnx, tmp_path):
         cv2.imwrite(str(folder / f"{i}.png"), f)
     results = tmp_path / "results.txt"
     init = ",".join(str(v) for v in gt[0])
-    result = run_blocked(blocker_dir, ["-m", "cgtrack_deploy.track_cli", str(red_onnx), "--frames", str(folder),
-                                       "--init", init, "--output", str(results), "--threads", "1", "--quiet"],
-                         cwd=tmp_path)
+    result = run_blocked(
+        blocker_dir,
+        [
+            "-m",
+            "cgtrack_deploy.track_cli",
+            str(red_onnx),
+            "--frames",
+            str(folder),
+            "--init",
+            init,
+            "--output",
+            str(results),
+            "--threads",
+            "1",
+            "--quiet",
+        ],
+        cwd=tmp_path,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     assert len(results.read_text().splitlines()) == 12
 
@@ -116,14 +132,32 @@ def test_eval_run_and_score_without_torch(blocker_dir, red_onnx, tmp_path):
     gts = _red_sequences(tmp_path / "data", names)
     results = tmp_path / "results" / "red"
     common = ["--dataset", "uav123_10fps", "--root", str(tmp_path / "data"), "--sequences", ",".join(names)]
-    run = run_blocked(blocker_dir, ["-m", "cgtrack_deploy.evaluation.cli", "run", str(red_onnx), *common,
-                                    "--workers", "1", "--threads", "1", "--results", str(results), "--quiet"],
-                      cwd=tmp_path)
+    run = run_blocked(
+        blocker_dir,
+        [
+            "-m",
+            "cgtrack_deploy.evaluation.cli",
+            "run",
+            str(red_onnx),
+            *common,
+            "--workers",
+            "1",
+            "--threads",
+            "1",
+            "--results",
+            str(results),
+            "--quiet",
+        ],
+        cwd=tmp_path,
+    )
     assert run.returncode == 0, run.stderr[-2000:]
     for name in names:
         assert len((results / f"{name}.txt").read_text().splitlines()) == len(gts[name])
-    score = run_blocked(blocker_dir, ["-m", "cgtrack_deploy.evaluation.cli", "score", str(results), *common,
-                                      "--json", str(tmp_path / "s.json")], cwd=tmp_path)
+    score = run_blocked(
+        blocker_dir,
+        ["-m", "cgtrack_deploy.evaluation.cli", "score", str(results), *common, "--json", str(tmp_path / "s.json")],
+        cwd=tmp_path,
+    )
     assert score.returncode == 0, score.stderr[-2000:]
     overall = json.loads((tmp_path / "s.json").read_text())["trackers"][0]["overall"]
     assert overall["auc"] > 0.6  # the red detector follows the red targets
@@ -132,10 +166,34 @@ def test_eval_run_and_score_without_torch(blocker_dir, red_onnx, tmp_path):
 def test_bench_on_an_exported_file_without_torch(blocker_dir, exported_t_onnx, tmp_path):
     path, _ = exported_t_onnx
     out = tmp_path / "bench.json"
-    result = run_blocked(blocker_dir, ["-c", BENCH_SCRIPT.format(blocked=BLOCKED), "--backends", "onnxruntime",
-                                       "--model", str(path), "--threads", "1", "--runs", "2", "--warmup", "0",
-                                       "--parity-inputs", "1", "--tracker-frames", "2", "--gemm-size", "512",
-                                       "--profile", "--quiet", "--json", str(out)], cwd=tmp_path)
+    result = run_blocked(
+        blocker_dir,
+        [
+            "-c",
+            BENCH_SCRIPT.format(blocked=BLOCKED),
+            "--backends",
+            "onnxruntime",
+            "--model",
+            str(path),
+            "--threads",
+            "1",
+            "--runs",
+            "2",
+            "--warmup",
+            "0",
+            "--parity-inputs",
+            "1",
+            "--tracker-frames",
+            "2",
+            "--gemm-size",
+            "512",
+            "--profile",
+            "--quiet",
+            "--json",
+            str(out),
+        ],
+        cwd=tmp_path,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     status = json.loads(result.stdout.strip().splitlines()[-1])
     assert status == {"exit": 0, "loaded": []}  # the parent imported none of the blocked packages

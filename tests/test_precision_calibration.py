@@ -1,6 +1,7 @@
 """int8 calibration data: sources parsed with one-line errors, and pairs that are the crops the Tracker makes
 (template at the first box; search around the previous frame's box, or recorded from a tracker following an
 init box)."""
+
 from __future__ import annotations
 
 import cv2
@@ -31,21 +32,28 @@ def clip_folder(folder, n=6, seed=3, target="texture", gt_name="groundtruth.txt"
     return clip
 
 
-@pytest.mark.parametrize("text, message", [
-    ("nowhere/video.mp4@1,2,3,4", "does not exist"),
-    ("{video}@1,2,3", "the part after '@' must be the init box"),
-    ("{video}@1,2,0,4", "zero or negative size"),
-    ("{text_file}@1,2,3,4", "is not a video"),
-    ("{bare}", "has no ground-truth file"),
-    ("uav123:{missing}", "is not a folder"),
-    ("synthetics", "not 'synthetic', a frames folder"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("nowhere/video.mp4@1,2,3,4", "does not exist"),
+        ("{video}@1,2,3", "the part after '@' must be the init box"),
+        ("{video}@1,2,0,4", "zero or negative size"),
+        ("{text_file}@1,2,3,4", "is not a video"),
+        ("{bare}", "has no ground-truth file"),
+        ("uav123:{missing}", "is not a folder"),
+        ("synthetics", "not 'synthetic', a frames folder"),
+    ],
+)
 def test_bad_sources_are_one_line_errors(tmp_path, text, message):
     (tmp_path / "clip.mp4").write_bytes(b"\0" * 16)
     (tmp_path / "notes.txt").write_text("x")
     (tmp_path / "bare").mkdir()
-    text = text.format(video=tmp_path / "clip.mp4", text_file=tmp_path / "notes.txt", bare=tmp_path / "bare",
-                       missing=tmp_path / "missing")
+    text = text.format(
+        video=tmp_path / "clip.mp4",
+        text_file=tmp_path / "notes.txt",
+        bare=tmp_path / "bare",
+        missing=tmp_path / "missing",
+    )
     with pytest.raises(SourceError) as err:
         calibration.parse_source(text)
     assert message in str(err.value) and "\n" not in str(err.value)
@@ -72,8 +80,13 @@ def test_synthetic_pairs_are_the_trackers_crops_from_training_seeds(monkeypatch)
     monkeypatch.setitem(calibration.TRACKING_ERROR, "log_size_sd", 0.0)
     pairs = calibration.calibration_pairs(calibration.parse_source("synthetic"), 10, CONTRACT)
     assert len(pairs) == 10  # one clip's worth (SYNTHETIC_PAIRS_PER_CLIP)
-    assert all(set(p) == {"template", "search"} and p["search"].shape == (1, 3, 256, 256)
-               and p["template"].shape == (1, 3, 128, 128) and p["search"].dtype == np.float32 for p in pairs)
+    assert all(
+        set(p) == {"template", "search"}
+        and p["search"].shape == (1, 3, 256, 256)
+        and p["template"].shape == (1, 3, 128, 128)
+        and p["search"].dtype == np.float32
+        for p in pairs
+    )
     sequences = calibration.synthetic_sequences(2)
     assert [s.name for s in sequences] == ["synthetic/0", "synthetic/1"] and 1 < HELD_OUT_SEED
 
@@ -82,8 +95,7 @@ def test_synthetic_pairs_are_the_trackers_crops_from_training_seeds(monkeypatch)
     clip = sequences[0]
     tracker.initialize(clip.load(0), clip.gt[0])
     frames = calibration.usable_frames(clip)
-    picks = frames[np.unique(np.linspace(0, len(frames) - 1, calibration.SYNTHETIC_PAIRS_PER_CLIP).round()
-                             .astype(int))]
+    picks = frames[np.unique(np.linspace(0, len(frames) - 1, calibration.SYNTHETIC_PAIRS_PER_CLIP).round().astype(int))]
     for pair, t in zip(pairs, picks):
         tracker._state = tuple(clip.gt[t - 1])  # the tracker's box before frame t: the previous ground truth
         tracker.track(clip.load(int(t)))
@@ -95,8 +107,9 @@ def test_tracking_error_moves_the_search_crop():
     pairs = calibration.calibration_pairs(calibration.parse_source("synthetic"), 3, CONTRACT)
     clip = calibration.synthetic_sequences(1)[0]
     t = int(calibration.usable_frames(clip)[0])
-    exact = calibration.network_input(clip.load(t), clip.gt[t - 1], CONTRACT.search_factor, CONTRACT.search_size,
-                                      CONTRACT)
+    exact = calibration.network_input(
+        clip.load(t), clip.gt[t - 1], CONTRACT.search_factor, CONTRACT.search_size, CONTRACT
+    )
     assert not np.array_equal(exact, pairs[0]["search"])
 
 
@@ -107,8 +120,11 @@ class OrtNetworkStub:
 
     def __call__(self, template, search):
         n = CONTRACT.feat_size
-        return {"score": np.full((1, 1, n, n), 0.5, np.float32), "offset": np.full((1, 2, n, n), 0.5, np.float32),
-                "size": np.full((1, 2, n, n), 0.2, np.float32)}
+        return {
+            "score": np.full((1, 1, n, n), 0.5, np.float32),
+            "offset": np.full((1, 2, n, n), 0.5, np.float32),
+            "size": np.full((1, 2, n, n), 0.2, np.float32),
+        }
 
     def describe(self):
         return {"runtime": "stub"}
@@ -118,8 +134,9 @@ def test_frames_folder_with_ground_truth(tmp_path):
     clip = clip_folder(tmp_path / "seq", n=6, gt_name="groundtruth_rect.txt")
     pairs = calibration.calibration_pairs(calibration.parse_source(str(tmp_path / "seq")), 50, CONTRACT)
     assert len(pairs) == 5  # frames 1..5, each after a visible frame
-    template = calibration.network_input(clip.frame(0), clip.gt[0], CONTRACT.template_factor,
-                                         CONTRACT.template_size, CONTRACT)
+    template = calibration.network_input(
+        clip.frame(0), clip.gt[0], CONTRACT.template_factor, CONTRACT.template_size, CONTRACT
+    )
     assert all(np.array_equal(p["template"], template) for p in pairs)
 
 
@@ -146,8 +163,9 @@ def test_frames_and_init_box_record_what_the_tracker_feeds(tmp_path):
     tracker.initialize(clip.frame(0), clip.gt[0])
     recorder = calibration.RecordingNetwork(network)
     for t, pair in enumerate(pairs, start=1):
-        expected = calibration.network_input(clip.frame(t), tracker.box, network.contract.search_factor,
-                                             network.contract.search_size, network.contract)
+        expected = calibration.network_input(
+            clip.frame(t), tracker.box, network.contract.search_factor, network.contract.search_size, network.contract
+        )
         assert np.array_equal(pair["search"], expected)
         tracker.track(clip.frame(t))
     with pytest.raises(ValueError, match="pass network"):

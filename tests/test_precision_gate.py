@@ -6,6 +6,7 @@ input carries a constant spike of 1e4 at one pixel (subtracted again after it, s
 the crop's colours vanish and the detector tracks nothing; the benign Conv quantises harmlessly. The fallback must
 find the fragile Conv by measurement, keep it alone in fp32, and pass.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -40,10 +41,12 @@ def fragile_red_detector(path) -> ModelContract:
     spike[0, 0, 0, 0] = 1e4
     eye = np.eye(3, dtype=np.float32).reshape(3, 3, 1, 1)
     model.graph.initializer.extend([numpy_helper.from_array(spike, "spike"), numpy_helper.from_array(eye, "eye")])
-    front = [helper.make_node("Add", ["search", "spike"], ["s_spiked"]),
-             helper.make_node("Conv", ["s_spiked", "eye"], ["s_fragile"], name=FRAGILE),
-             helper.make_node("Sub", ["s_fragile", "spike"], ["s_clean"]),
-             helper.make_node("Conv", ["s_clean", "eye"], ["s_clean_conv"], name=BENIGN)]
+    front = [
+        helper.make_node("Add", ["search", "spike"], ["s_spiked"]),
+        helper.make_node("Conv", ["s_spiked", "eye"], ["s_fragile"], name=FRAGILE),
+        helper.make_node("Sub", ["s_fragile", "spike"], ["s_clean"]),
+        helper.make_node("Conv", ["s_clean", "eye"], ["s_clean_conv"], name=BENIGN),
+    ]
     nodes = front + list(model.graph.node)
     del model.graph.node[:]
     model.graph.node.extend(nodes)
@@ -54,8 +57,9 @@ def fragile_red_detector(path) -> ModelContract:
 
 
 def red_clips(n_clips=2, n_frames=20):
-    return [(seed, synthetic_clip(n_frames, seed=seed, size=(240, 320), target="red"))
-            for seed in range(500, 500 + n_clips)]
+    return [
+        (seed, synthetic_clip(n_frames, seed=seed, size=(240, 320), target="red")) for seed in range(500, 500 + n_clips)
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -80,8 +84,9 @@ def test_the_fp32_graph_tracks_and_the_spike_cancels(fragile):
 def test_fallback_finds_the_fragile_conv_and_passes(fragile, tmp_path):
     path, network, contract, feeds = fragile
     out = tmp_path / "int8.onnx"
-    result = quantise_gated(path, out, network, contract, feeds, red_clips(), Int8Settings(timing_rounds=3), tmp_path,
-                            embed)
+    result = quantise_gated(
+        path, out, network, contract, feeds, red_clips(), Int8Settings(timing_rounds=3), tmp_path, embed
+    )
     first, last = result.rounds[0], result.rounds[-1]
     assert not first["passed"] and first["iou_mean"] < 0.5  # everything quantised: the detector goes blind
     assert result.passed and last["passed"] and result.figures["iou_mean"] >= 0.95
@@ -90,8 +95,12 @@ def test_fallback_finds_the_fragile_conv_and_passes(fragile, tmp_path):
     assert harm[FRAGILE] > 0.5 > 0.05 > harm[BENIGN]
     assert [b["first"] for b in result.blocks if "fp32_in_round" in b] == [FRAGILE]
     graph = onnx.load(str(out)).graph
-    quantised = {n.name for n in graph.node if n.op_type == "Conv" and any(
-        p.op_type == "DequantizeLinear" and p.output[0] == n.input[0] for p in graph.node)}
+    quantised = {
+        n.name
+        for n in graph.node
+        if n.op_type == "Conv"
+        and any(p.op_type == "DequantizeLinear" and p.output[0] == n.input[0] for p in graph.node)
+    }
     assert quantised == {BENIGN}
     assert set(result.speed["median_ms"]) == {"fp32", "round0", "round1"}
     assert result.blocks[0]["speed_cost"] > 0
@@ -102,8 +111,17 @@ def test_fallback_finds_the_fragile_conv_and_passes(fragile, tmp_path):
 def test_no_passing_mix_fails_with_the_figures(fragile, tmp_path):
     path, network, contract, feeds = fragile
     impossible = GateThresholds(min_mean_iou=1.01)
-    result = quantise_gated(path, tmp_path / "int8.onnx", network, contract, feeds, red_clips(1, 8),
-                            Int8Settings(thresholds=impossible), tmp_path, embed)
+    result = quantise_gated(
+        path,
+        tmp_path / "int8.onnx",
+        network,
+        contract,
+        feeds,
+        red_clips(1, 8),
+        Int8Settings(thresholds=impossible),
+        tmp_path,
+        embed,
+    )
     assert not result.passed and result.speed is None
     assert len(result.rounds) == 2  # every candidate quantised, then the fragile block in fp32; the last is kept
     (message,) = result.failures()

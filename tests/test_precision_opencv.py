@@ -3,6 +3,7 @@ cv2.TrackerVit cannot load the fp16 graph, and it runs the QDQ int8 graph with a
 leave onnxruntime's on the same file, where the fp32 file agrees within OpenCV's integer rounding
 (tests/test_export_opencv.py). If a newer OpenCV does better, this test fails: lift the refusal and test the
 tracker on that precision instead."""
+
 from __future__ import annotations
 
 import math
@@ -33,7 +34,7 @@ def test_trackervit_cannot_run_the_reduced_graphs_as_onnxruntime_does(tmp_path):
     from cgtrack_deploy.export import export_model
     from cgtrack_deploy.export.fp16 import convert
     from cgtrack_deploy.export.onnx_export import embed
-    from cgtrack_deploy.export.quantize import QuantOptions, Quantiser
+    from cgtrack_deploy.export.quantize import Quantiser, QuantOptions
 
     fp32 = tmp_path / "cgtrack_t_opencv.onnx"
     model = decisive_model(seed=0, score_gain=3.0, score_bias=1.0, offset_xy=(0.3, 0.7), size_wh=(SIZE, SIZE))
@@ -50,8 +51,10 @@ def test_trackervit_cannot_run_the_reduced_graphs_as_onnxruntime_does(tmp_path):
     init = (300, 220, 40, 40)
     with pytest.raises(cv2.error) as err:
         trackervit(fp16, frames[0], init).update(frames[1])
-    assert "ninputs == 1 || ninputs == 2" in str(err.value) and "ninputs == 1 || ninputs == 2" in \
-        OPENCV_REDUCED_PRECISION["fp16"]
+    assert (
+        "ninputs == 1 || ninputs == 2" in str(err.value)
+        and "ninputs == 1 || ninputs == 2" in OPENCV_REDUCED_PRECISION["fp16"]
+    )
 
     # int8: both trackers start every frame from OpenCV's box, so each frame compares one step on the same crop
     cv_tracker = trackervit(int8, frames[0], init)

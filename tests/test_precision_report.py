@@ -1,4 +1,5 @@
 """benchmarks/precision_report.py: accuracy and timing measured in separate runs end up in one table."""
+
 from __future__ import annotations
 
 import json

@@ -4,6 +4,7 @@ Random weights give flat score maps, on which quantisation error only decides ne
 show what int8 does to real decisions. A small gate (3 clips x 30 frames, 4 fallback blocks) keeps the test near
 two minutes; the export's defaults gate 6 clips x 50 frames.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,8 +17,9 @@ from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
 from cgtrack_deploy.tracker import Tracker
 
 TRAINED = Path(__file__).resolve().parents[2] / "shared/models/cgtrack_t_synth.pth"
-pytestmark = pytest.mark.skipif(not TRAINED.is_file(),
-                                reason=f"{TRAINED} is missing: make it with `bash scripts/train_demo.sh`")
+pytestmark = pytest.mark.skipif(
+    not TRAINED.is_file(), reason=f"{TRAINED} is missing: make it with `bash scripts/train_demo.sh`"
+)
 CLIPS, FRAMES = 3, 30
 
 
@@ -30,8 +32,16 @@ def test_int8_export_of_the_trained_model_passes_its_gate(tmp_path):
 
     model = build_cgtrack("t", checkpoint=str(TRAINED), quiet=True)
     path = tmp_path / "cgtrack_t_int8.onnx"
-    export_model(model, path, fmt="onnx", precision="int8", calibration_frames=32, gate_clips=CLIPS,
-                 gate_frames=FRAMES, fallback_blocks=4)
+    export_model(
+        model,
+        path,
+        fmt="onnx",
+        precision="int8",
+        calibration_frames=32,
+        gate_clips=CLIPS,
+        gate_frames=FRAMES,
+        fallback_blocks=4,
+    )
     details = read_onnx_contract(path).precision_details
     gate = details["gate"]
     thresholds = GateThresholds()
@@ -42,13 +52,17 @@ def test_int8_export_of_the_trained_model_passes_its_gate(tmp_path):
     # the nodes the contract names as fp32 are the ones the graph computes without a DequantizeLinear input
     graph = onnx.load(str(path)).graph
     dequantised = {n.output[0] for n in graph.node if n.op_type == "DequantizeLinear"}
-    float_nodes = {n.name for n in graph.node if n.op_type in ("Conv", "MatMul", "Gemm")
-                   and not any(name in dequantised for name in n.input)}
+    float_nodes = {
+        n.name
+        for n in graph.node
+        if n.op_type in ("Conv", "MatMul", "Gemm") and not any(name in dequantised for name in n.input)
+    }
     assert float_nodes == set(details["fp32_nodes"])
     kept = [b for b in details["fallback"]["blocks"] if "fp32_in_round" in b]
     assert sum(b["nodes"] for b in kept) == len(details["fp32_nodes"])
-    assert all(b["harm"] >= max(o["harm"] for o in details["fallback"]["blocks"] if "fp32_in_round" not in o)
-               for b in kept)
+    assert all(
+        b["harm"] >= max(o["harm"] for o in details["fallback"]["blocks"] if "fp32_in_round" not in o) for b in kept
+    )
 
     # the stored same-state box IoU is what the written file gives against the fp32 (here: PyTorch) tracker
     clips = gate_clips(CLIPS, FRAMES)

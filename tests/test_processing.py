@@ -1,4 +1,5 @@
 """Crop, normalisation, window, decode, map-back and clip against hand-computed values (docs/design.md, Tracking)."""
+
 import math
 
 import cv2
@@ -24,7 +25,7 @@ def pad_then_resize(image, box, factor, output):
     padded = np.zeros((side, side, 3), np.uint8)
     sx1, sy1, sx2, sy2 = max(0, x0), max(0, y0), min(W, x0 + side), min(H, y0 + side)
     if sx2 > sx1 and sy2 > sy1:
-        padded[sy1 - y0:sy2 - y0, sx1 - x0:sx2 - x0] = image[sy1:sy2, sx1:sx2]
+        padded[sy1 - y0 : sy2 - y0, sx1 - x0 : sx2 - x0] = image[sy1:sy2, sx1:sx2]
     return cv2.resize(padded, (output, output), interpolation=cv2.INTER_LINEAR), output / side
 
 
@@ -58,7 +59,7 @@ def test_zero_padding_outside_the_image():
     # bottom-right corner: the last image row and column are kept, the rest is zero
     h, w = image.shape[:2]
     crop, _ = P.sample_target(image, (w - 5, h - 5, 10, 10), 2.0, 20)  # corner (w-10, h-10)
-    np.testing.assert_array_equal(crop[:10, :10], image[h - 10:, w - 10:])
+    np.testing.assert_array_equal(crop[:10, :10], image[h - 10 :, w - 10 :])
     np.testing.assert_array_equal(crop[10:], 0)
     np.testing.assert_array_equal(crop[:, 10:], 0)
 
@@ -68,12 +69,15 @@ def test_crop_entirely_outside_is_black():
     assert not crop.any()
 
 
-@pytest.mark.parametrize("box,factor,output", [
-    ((30, 20, 40, 30), 4.0, 256),   # upsampling, padded on all sides
-    ((10, 10, 100, 80), 2.0, 128),  # downsampling, padded
-    ((50, 40, 12.3, 7.9), 2.0, 128),  # fractional box
-    ((40, 30, 20, 20), 1.0, 10),  # downsampling by 2
-])
+@pytest.mark.parametrize(
+    "box,factor,output",
+    [
+        ((30, 20, 40, 30), 4.0, 256),  # upsampling, padded on all sides
+        ((10, 10, 100, 80), 2.0, 128),  # downsampling, padded
+        ((50, 40, 12.3, 7.9), 2.0, 128),  # fractional box
+        ((40, 30, 20, 20), 1.0, 10),  # downsampling by 2
+    ],
+)
 def test_resampled_crop_matches_pad_then_resize(box, factor, output):
     rng = np.random.default_rng(0)
     smooth = cv2.GaussianBlur(rng.integers(0, 256, (100, 120, 3), dtype=np.uint8), (0, 0), 3)
@@ -130,8 +134,7 @@ def test_hann_window_by_hand():
 
 
 def _maps(n=16):
-    return (np.zeros((1, 1, n, n), np.float32), np.zeros((1, 2, n, n), np.float32),
-            np.zeros((1, 2, n, n), np.float32))
+    return (np.zeros((1, 1, n, n), np.float32), np.zeros((1, 2, n, n), np.float32), np.zeros((1, 2, n, n), np.float32))
 
 
 def test_decode_by_hand():

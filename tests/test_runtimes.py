@@ -47,8 +47,9 @@ def test_file_kinds(tmp_path, red_onnx):
 def test_unknown_runtime_wrong_kind_and_foreign_options_are_one_line_errors(red_onnx):
     with pytest.raises(RuntimeUnavailableError, match="unknown runtime 'tensorrt': choose one of onnxruntime"):
         open_network(red_onnx, runtime="tensorrt")
-    with pytest.raises(RuntimeUnavailableError, match="runtime 'torchscript' reads torchscript files, this is a "
-                                                      "onnx file"):
+    with pytest.raises(
+        RuntimeUnavailableError, match="runtime 'torchscript' reads torchscript files, this is a onnx file"
+    ):
         open_network(red_onnx, runtime="torchscript")
     with pytest.raises(CGTrackError, match="runtime 'openvino' does not take these options"):
         open_network(red_onnx, runtime="openvino", spinning=True)
@@ -59,8 +60,9 @@ def test_a_runtime_that_is_not_installed_says_what_to_install(monkeypatch, red_o
 
     missing = Runtime("imaginary", "cgtrack_deploy.runtimes.no_such_module:Network", ("onnx",), "imaginary-rt")
     monkeypatch.setitem(registry.RUNTIMES, "imaginary", missing)
-    with pytest.raises(RuntimeUnavailableError, match="runtime 'imaginary' is not available here .* install "
-                                                      "imaginary-rt"):
+    with pytest.raises(
+        RuntimeUnavailableError, match="runtime 'imaginary' is not available here .* install imaginary-rt"
+    ):
         open_network(red_onnx, runtime="imaginary")
 
 

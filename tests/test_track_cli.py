@@ -1,4 +1,5 @@
 """cgtrack-track end to end on the red-blob model: outputs, rendering, summary, and one-line errors."""
+
 import cv2
 import numpy as np
 import pytest
@@ -55,8 +56,7 @@ def test_video_input_and_render(red_onnx, clip, tmp_path):
         writer.write(f)
     writer.release()
     out, render = tmp_path / "r.txt", tmp_path / "render.mp4"
-    result = run(red_onnx, "--video", video, "--init", init_arg(gt), "--output", out, "--render", render,
-                 "--quiet")
+    result = run(red_onnx, "--video", video, "--init", init_arg(gt), "--output", out, "--render", render, "--quiet")
     assert result.exit_code == 0, result.output
     assert read_results(out).shape == (30, 5)
     capture = cv2.VideoCapture(str(render))
@@ -97,14 +97,17 @@ def test_no_partial_output_when_a_frame_is_bad(red_onnx, clip, tmp_path):
     assert list(out.parent.iterdir()) == []
 
 
-@pytest.mark.parametrize("args,message", [
-    (["--init", "1,2,3"], "3 values"),
-    (["--init", "a,b,c,d"], "not four comma-separated numbers"),
-    (["--init", "1,2,0,4"], "w > 0 and h > 0"),
-    (["--init", "1000,1000,10,10"], "entirely outside"),
-    (["--init", "10,10,20,20", "--threads", "0"], "--threads"),
-    (["--init", "10,10,20,20", "--video", "x.mp4"], "exactly one of --video"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--init", "1,2,3"], "3 values"),
+        (["--init", "a,b,c,d"], "not four comma-separated numbers"),
+        (["--init", "1,2,0,4"], "w > 0 and h > 0"),
+        (["--init", "1000,1000,10,10"], "entirely outside"),
+        (["--init", "10,10,20,20", "--threads", "0"], "--threads"),
+        (["--init", "10,10,20,20", "--video", "x.mp4"], "exactly one of --video"),
+    ],
+)
 def test_bad_arguments(red_onnx, frames_dir, args, message):
     result = run(red_onnx, "--frames", frames_dir, *args)
     assert result.exit_code != 0
@@ -129,6 +132,5 @@ def test_missing_inputs_give_one_line_errors(red_onnx, frames_dir, tmp_path):
 
 
 def test_output_directory_missing(red_onnx, frames_dir, clip, tmp_path):
-    result = run(red_onnx, "--frames", frames_dir, "--init", init_arg(clip[1]), "--output",
-                 tmp_path / "no" / "r.txt")
+    result = run(red_onnx, "--frames", frames_dir, "--init", init_arg(clip[1]), "--output", tmp_path / "no" / "r.txt")
     assert result.exit_code == 1 and "does not exist" in result.output

@@ -1,4 +1,5 @@
 """Bad frames, boxes, call order and model files: documented exceptions whose messages name the problem."""
+
 import json
 
 import numpy as np
@@ -6,7 +7,14 @@ import onnx
 import pytest
 
 from cgtrack_deploy.config import get_variant
-from cgtrack_deploy.errors import BoxError, FrameError, MetadataError, ModelFileError, NetworkOutputError, TrackerStateError
+from cgtrack_deploy.errors import (
+    BoxError,
+    FrameError,
+    MetadataError,
+    ModelFileError,
+    NetworkOutputError,
+    TrackerStateError,
+)
 from cgtrack_deploy.metadata import KEY_PREFIX, ModelContract
 from cgtrack_deploy.runtimes.ort_network import OrtNetwork
 from cgtrack_deploy.tracker import Tracker
@@ -23,14 +31,17 @@ def frame(h=120, w=160):
 
 
 # --- frames ---------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("bad,match", [
-    (np.zeros((120, 160, 3), np.float32), "dtype float32"),
-    (np.zeros((120, 160), np.uint8), r"shape \(120, 160\)"),
-    (np.zeros((120, 160, 4), np.uint8), r"shape \(120, 160, 4\)"),
-    (np.zeros((120, 160, 1), np.uint8), r"shape \(120, 160, 1\)"),
-    (np.zeros((0, 160, 3), np.uint8), "smaller than the smallest box"),
-    ([[0, 0, 0]], "list"),
-])
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        (np.zeros((120, 160, 3), np.float32), "dtype float32"),
+        (np.zeros((120, 160), np.uint8), r"shape \(120, 160\)"),
+        (np.zeros((120, 160, 4), np.uint8), r"shape \(120, 160, 4\)"),
+        (np.zeros((120, 160, 1), np.uint8), r"shape \(120, 160, 1\)"),
+        (np.zeros((0, 160, 3), np.uint8), "smaller than the smallest box"),
+        ([[0, 0, 0]], "list"),
+    ],
+)
 def test_bad_frames_at_initialize(tracker, bad, match):
     with pytest.raises(FrameError, match=match):
         tracker.initialize(bad, (10, 10, 20, 20))
@@ -48,18 +59,21 @@ def test_bad_frame_at_track_and_size_change(tracker):
 
 
 # --- boxes ----------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("box,match", [
-    ((np.nan, 10, 20, 20), "non-finite"),
-    ((10, 10, np.inf, 20), "non-finite"),
-    ((10, 10, 0, 20), "zero or negative size"),
-    ((10, 10, 20, -5), "zero or negative size"),
-    ((500, 10, 20, 20), "entirely outside the 160x120 frame"),
-    ((-40, 10, 20, 20), "entirely outside"),
-    ((10, 130, 20, 20), "entirely outside"),
-    ((1, 2, 3), "3 values"),
-    ("abcd", "is a string"),
-    ({"x": 1, "y": 2, "w": 3, "h": 4}, "not four numbers"),
-])
+@pytest.mark.parametrize(
+    "box,match",
+    [
+        ((np.nan, 10, 20, 20), "non-finite"),
+        ((10, 10, np.inf, 20), "non-finite"),
+        ((10, 10, 0, 20), "zero or negative size"),
+        ((10, 10, 20, -5), "zero or negative size"),
+        ((500, 10, 20, 20), "entirely outside the 160x120 frame"),
+        ((-40, 10, 20, 20), "entirely outside"),
+        ((10, 130, 20, 20), "entirely outside"),
+        ((1, 2, 3), "3 values"),
+        ("abcd", "is a string"),
+        ({"x": 1, "y": 2, "w": 3, "h": 4}, "not four numbers"),
+    ],
+)
 def test_bad_init_boxes(tracker, box, match):
     with pytest.raises(BoxError, match=match):
         tracker.initialize(frame(), box)
@@ -133,8 +147,9 @@ def test_metadata_contradicting_graph_names(tmp_path, red_onnx):
     outputs = contract.outputs
     outputs["score"]["name"] = "heatmap"
     path = _rewrite_props(red_onnx, tmp_path / "renamed.onnx", outputs=outputs)
-    with pytest.raises(MetadataError, match=f"{path}: metadata contradicts the graph: output 'score' is named "
-                                            f"'heatmap'"):
+    with pytest.raises(
+        MetadataError, match=f"{path}: metadata contradicts the graph: output 'score' is named 'heatmap'"
+    ):
         Tracker.from_file(path)
 
 
@@ -182,8 +197,11 @@ class FakeNetwork:
     def __call__(self, template, search):
         assert template.shape == (1, 3, 128, 128) and search.shape == (1, 3, 256, 256)
         assert template.dtype == search.dtype == np.float32
-        out = {"score": np.full((1, 1, 16, 16), 0.5, np.float32), "offset": np.zeros((1, 2, 16, 16), np.float32),
-               "size": np.full((1, 2, 16, 16), 0.25, np.float32)}
+        out = {
+            "score": np.full((1, 1, 16, 16), 0.5, np.float32),
+            "offset": np.zeros((1, 2, 16, 16), np.float32),
+            "size": np.full((1, 2, 16, 16), 0.25, np.float32),
+        }
         out.update(self.override)
         return out
 
@@ -202,8 +220,11 @@ def test_non_finite_network_output_is_an_error_naming_the_frame(role, value):
     bad[0, 0, 3, 4] = value
     tracker = Tracker(FakeNetwork(**{role: bad}))
     tracker.initialize(frame(), (10, 10, 20, 20))
-    with pytest.raises(NetworkOutputError, match=rf"fake.onnx: frame 1: the network returned 1 NaN or infinite "
-                                                 rf"value\(s\) in '{role}'"):
+    with pytest.raises(
+        NetworkOutputError,
+        match=rf"fake.onnx: frame 1: the network returned 1 NaN or infinite "
+        rf"value\(s\) in '{role}'",
+    ):
         tracker.track(frame())
     assert tracker.box == (10.0, 10.0, 20.0, 20.0)  # state untouched
 

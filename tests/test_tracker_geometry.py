@@ -3,6 +3,7 @@
 Random weights cannot show that crops, decoding and mapping back are right; this model answers exactly where the
 red target is in the search crop, so any geometry error in the tracker shows up as drift (low IoU).
 """
+
 import numpy as np
 
 from cgtrack_deploy.synthetic import make_clip
@@ -21,8 +22,9 @@ def test_follows_moving_scaling_red_target(red_onnx, red_clip):
     # Tighter, because this detector is exact: a 1 px shift in map-back raises the median centre error to ~1 px,
     # a 3% error in the crop scale drops the median IoU to ~0.93 (measured by mutating processing.py).
     ious = [iou_xywh(b, g) for b, g in zip(boxes, gt)]
-    centre_err = np.hypot(boxes[:, 0] + boxes[:, 2] / 2 - gt[:, 0] - gt[:, 2] / 2,
-                          boxes[:, 1] + boxes[:, 3] / 2 - gt[:, 1] - gt[:, 3] / 2)
+    centre_err = np.hypot(
+        boxes[:, 0] + boxes[:, 2] / 2 - gt[:, 0] - gt[:, 2] / 2, boxes[:, 1] + boxes[:, 3] / 2 - gt[:, 1] - gt[:, 3] / 2
+    )
     assert np.median(ious) >= 0.95
     assert np.median(centre_err) <= 0.75
     assert np.median(scores[1:]) > 0.2  # confident on most frames

@@ -5,19 +5,19 @@ network differs, so any box or score difference is the exported network's. The c
 scale change and the target partly leaving the frame.
 
 The weights are seeded random (no CGTrack checkpoint exists), with the head calibrated (models/calibrate.py,
-calibrate_head_for_tracking) so boxes move and resize instead of saturating into a clipped corner. Equal boxes require the two
-networks to pick the same argmax cell every frame; the test reports the smallest top-1/top-2 windowed-score gap
-met (the margin that agreement had) and how often the box touched the frame border (where clipping hides
-differences along that axis).
+calibrate_head_for_tracking) so boxes move and resize instead of saturating into a clipped corner. Equal boxes
+require the two networks to pick the same argmax cell every frame; the test reports the smallest top-1/top-2
+windowed-score gap met (the margin that agreement had) and how often the box touched the frame border
+(where clipping hides differences along that axis).
 """
+
 import numpy as np
 import pytest
 
 from cgtrack_deploy import processing
+from cgtrack_deploy.export import torch_network
 from cgtrack_deploy.synthetic import make_clip
 from cgtrack_deploy.tracker import Tracker
-
-from cgtrack_deploy.export import torch_network
 
 BOX_TOL_PX = 0.05
 SCORE_TOL = 1e-4
@@ -76,8 +76,12 @@ def test_onnx_tracker_matches_pytorch_tracker(exported_t_onnx, parity_clip, one_
         ref_boxes.append(b_ref)
     box_err, score_err, ref_boxes = np.array(box_err), np.array(score_err), np.array(ref_boxes)
     height, width = frames[0].shape[:2]
-    at_border = ((ref_boxes[:, 0] <= 0) | (ref_boxes[:, 1] <= 0) | (ref_boxes[:, 0] + ref_boxes[:, 2] >= width)
-                 | (ref_boxes[:, 1] + ref_boxes[:, 3] >= height))
+    at_border = (
+        (ref_boxes[:, 0] <= 0)
+        | (ref_boxes[:, 1] <= 0)
+        | (ref_boxes[:, 0] + ref_boxes[:, 2] >= width)
+        | (ref_boxes[:, 1] + ref_boxes[:, 3] >= height)
+    )
     # the comparison must exercise a moving, resizing box, not two copies of one clipped constant
     assert np.ptp(ref_boxes[:, 0]) > 20 and np.ptp(ref_boxes[:, 2]) > 20 and np.ptp(ref_boxes[:, 3]) > 20
     assert len(np.unique(np.round(ref_boxes, 3), axis=0)) > 0.9 * len(ref_boxes)
@@ -85,10 +89,12 @@ def test_onnx_tracker_matches_pytorch_tracker(exported_t_onnx, parity_clip, one_
     record_property("max_score_err", float(score_err.max()))
     record_property("min_top2_gap", recorder.min_gap)
     record_property("frames_at_border", int(at_border.sum()))
-    print(f"\nparity over {len(box_err)} tracked frames: max box err {box_err.max():.2e} px, "
-          f"mean {box_err.mean():.2e}; max score err {score_err.max():.2e}; "
-          f"min windowed top-1/top-2 gap {recorder.min_gap:.2e}; reference box touches the frame border in "
-          f"{int(at_border.sum())} frames")
+    print(
+        f"\nparity over {len(box_err)} tracked frames: max box err {box_err.max():.2e} px, "
+        f"mean {box_err.mean():.2e}; max score err {score_err.max():.2e}; "
+        f"min windowed top-1/top-2 gap {recorder.min_gap:.2e}; reference box touches the frame border in "
+        f"{int(at_border.sum())} frames"
+    )
     assert box_err.max() <= BOX_TOL_PX, f"frame {int(box_err.argmax()) + 1}: {box_err.max():.4f} px"
     assert score_err.max() <= SCORE_TOL, f"frame {int(score_err.argmax()) + 1}: {score_err.max():.2e}"
 
@@ -112,6 +118,8 @@ def test_opencv_layout_tracker_matches_pytorch_tracker(random_t_model, tmp_path,
         (b_onnx, s_onnx), (b_ref, s_ref) = onnx_tracker.track(frame), reference.track(frame)
         box_err.append(np.max(np.abs(np.subtract(b_onnx, b_ref))))
         score_err.append(abs(s_onnx - s_ref))
-    print(f"\nopencv layout parity over {len(box_err)} frames: max box err {max(box_err):.2e} px, "
-          f"max score err {max(score_err):.2e}")
+    print(
+        f"\nopencv layout parity over {len(box_err)} frames: max box err {max(box_err):.2e} px, "
+        f"max score err {max(score_err):.2e}"
+    )
     assert max(box_err) <= BOX_TOL_PX and max(score_err) <= SCORE_TOL

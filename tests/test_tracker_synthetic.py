@@ -1,4 +1,5 @@
 """The synthetic clip generator: deterministic, and its ground truth is where the target really is."""
+
 import numpy as np
 import pytest
 

@@ -1,4 +1,5 @@
 """Dataset readers on tiny folders in each official layout, and their one-line errors."""
+
 import json
 import os
 
@@ -63,10 +64,14 @@ def test_trackingnet_frames_sorted_numerically(tmp_path):
 
 def test_coco_style(tmp_path):
     write_frames(str(tmp_path / "images"), 1, ["a.jpg"])
-    ann = {"images": [{"id": 7, "file_name": "a.jpg"}],
-           "annotations": [{"id": 1, "image_id": 7, "bbox": [1, 2, 20, 30], "iscrowd": 0},
-                           {"id": 2, "image_id": 7, "bbox": [1, 2, 20, 30], "iscrowd": 1},
-                           {"id": 3, "image_id": 7, "bbox": [1, 2, 2, 30], "iscrowd": 0}]}
+    ann = {
+        "images": [{"id": 7, "file_name": "a.jpg"}],
+        "annotations": [
+            {"id": 1, "image_id": 7, "bbox": [1, 2, 20, 30], "iscrowd": 0},
+            {"id": 2, "image_id": 7, "bbox": [1, 2, 20, 30], "iscrowd": 1},
+            {"id": 3, "image_id": 7, "bbox": [1, 2, 2, 30], "iscrowd": 0},
+        ],
+    }
     path = tmp_path / "ann.json"
     path.write_text(json.dumps(ann))
     (s,) = datasets.coco(str(tmp_path / "images"), str(path))

@@ -1,31 +1,39 @@
 """A run's length is its step count: the same command gives bit-identical weights, and the wall-time limit is a
 safety net that fails loudly, leaving a checkpoint that resumes to those same weights."""
+
 import json
 from dataclasses import fields
 
 import pytest
 import torch
-from click.testing import CliRunner
 
 from cgtrack_deploy.training.cli import main
 from cgtrack_deploy.training.engine import build_model, load_training_state
 from cgtrack_deploy.training.train_config import TrainConfig
+from helpers.training import restore_torch_threads, run_train  # noqa: F401 (an autouse fixture)
 
-ARGS = ["--synthetic", "2", "--synthetic-frames", "8", "--epochs", "2", "--samples-per-epoch", "4",
-        "--batch-size", "2", "--lr", "1e-3", "--lr-drop-at", "0.5", "--score-prior", "0.1", "--threads", "1",
-        "--no-progress"]
+ARGS = [
+    "--synthetic",
+    "2",
+    "--synthetic-frames",
+    "8",
+    "--epochs",
+    "2",
+    "--samples-per-epoch",
+    "4",
+    "--batch-size",
+    "2",
+    "--lr",
+    "1e-3",
+    "--lr-drop-at",
+    "0.5",
+    "--score-prior",
+    "0.1",
+    "--threads",
+    "1",
+    "--no-progress",
+]
 STEPS = 2 * (4 // 2)
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
-
-
-def run(args):
-    return CliRunner().invoke(main, args, catch_exceptions=False)
 
 
 def summary_of(result):
@@ -46,13 +54,13 @@ def assert_bit_identical(a, b):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("reference")
-    summary = summary_of(run(ARGS + ["--output", str(out)]))
+    summary = summary_of(run_train(ARGS + ["--output", str(out)]))
     assert summary["finished"] and summary["steps_done"] == summary["steps_total"] == STEPS
     return out
 
 
 def test_same_command_gives_bit_identical_weights(reference, tmp_path):
-    summary = summary_of(run(ARGS + ["--output", str(tmp_path)]))
+    summary = summary_of(run_train(ARGS + ["--output", str(tmp_path)]))
     assert summary["steps_done"] == STEPS
     trained = weights(reference / "model.pth")
     assert_bit_identical(trained, weights(tmp_path / "model.pth"))
@@ -62,7 +70,7 @@ def test_same_command_gives_bit_identical_weights(reference, tmp_path):
 
 def test_time_limit_fails_loudly_and_resumes_to_the_same_weights(reference, tmp_path):
     (tmp_path / "model.pth").write_bytes(b"weights of an earlier run")
-    limited = run(ARGS + ["--output", str(tmp_path), "--max-minutes", "1e-6"])  # over after the first step
+    limited = run_train(ARGS + ["--output", str(tmp_path), "--max-minutes", "1e-6"])  # over after the first step
     assert limited.exit_code == 1
     errors = [line for line in limited.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "Traceback" not in limited.output
@@ -72,13 +80,13 @@ def test_time_limit_fails_loudly_and_resumes_to_the_same_weights(reference, tmp_
     assert not (tmp_path / "model.pth").exists()  # no weights beside an unfinished run, not even older ones
     assert load_training_state(str(tmp_path / "checkpoint.pth"))["position"] == {"epoch": 0, "step": 1}
 
-    resumed = summary_of(run(["--resume", str(tmp_path / "checkpoint.pth"), "--no-progress"]))
+    resumed = summary_of(run_train(["--resume", str(tmp_path / "checkpoint.pth"), "--no-progress"]))
     assert resumed["finished"] and resumed["steps_done"] == STEPS
     assert_bit_identical(weights(reference / "model.pth"), weights(tmp_path / "model.pth"))
 
 
 def test_negative_time_limit_is_refused(tmp_path):
-    result = run(ARGS + ["--output", str(tmp_path), "--max-minutes", "-1"])
+    result = run_train(ARGS + ["--output", str(tmp_path), "--max-minutes", "-1"])
     assert result.exit_code == 1 and "max_minutes=-1.0: must be >= 0" in result.output
 
 

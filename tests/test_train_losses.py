@@ -1,4 +1,5 @@
 """Losses and heat-map targets on hand-computed cases."""
+
 import math
 
 import pytest
@@ -11,8 +12,8 @@ from cgtrack_deploy.training.targets import center_cells, gaussian_heatmap, gaus
 def test_focal_loss_hand_computed():
     target = torch.tensor([[1.0, 0.5], [0.0, 0.0]])
     pred = torch.tensor([[0.8, 0.5], [0.1, 0.2]])
-    pos = math.log(0.8) * 0.2 ** 2
-    neg = (math.log(0.5) * 0.5 ** 2 * 0.5 ** 4 + math.log(0.9) * 0.1 ** 2 + math.log(0.8) * 0.2 ** 2)
+    pos = math.log(0.8) * 0.2**2
+    neg = math.log(0.5) * 0.5**2 * 0.5**4 + math.log(0.9) * 0.1**2 + math.log(0.8) * 0.2**2
     assert focal_loss(pred, target).item() == pytest.approx(-(pos + neg), rel=1e-6)
 
 
@@ -41,8 +42,9 @@ def test_radius_and_heatmap_hand_computed():
     # sigma = diameter / 6 = 0.5: side neighbours exp(-2), diagonal exp(-4), nothing beyond radius 1
     assert hm[8, 9].item() == pytest.approx(math.exp(-2), rel=1e-5)
     assert hm[7, 7].item() == pytest.approx(math.exp(-4), rel=1e-5)
-    assert hm[8, 10].item() == 0.0 and hm.sum().item() == pytest.approx(1 + 4 * math.exp(-2) + 4 * math.exp(-4),
-                                                                            rel=1e-5)
+    assert hm[8, 10].item() == 0.0 and hm.sum().item() == pytest.approx(
+        1 + 4 * math.exp(-2) + 4 * math.exp(-4), rel=1e-5
+    )
 
 
 def test_heatmap_clipped_at_border():

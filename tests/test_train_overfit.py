@@ -1,4 +1,5 @@
 """Overfit check: on one fixed batch the training loss falls by at least half within a few dozen steps."""
+
 import pytest
 import torch
 

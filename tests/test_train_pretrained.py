@@ -1,4 +1,5 @@
 """Backbone init from a LeViT ImageNet checkpoint: HiT-style key mapping, what is skipped and why."""
+
 import warnings
 
 import pytest
@@ -22,7 +23,7 @@ def fake_levit(source):
     for key, value in source.state_dict().items():
         if not key.startswith(HIT_PREFIX):
             continue
-        key = key[len(HIT_PREFIX):]
+        key = key[len(HIT_PREFIX) :]
         if key.endswith("attention_biases"):
             value = torch.randn(value.shape[0], 196)
         elif key.endswith("attention_bias_idxs"):

@@ -1,4 +1,5 @@
 """Resume equality: an interrupted-and-resumed run ends with bit-identical parameters (CPU)."""
+
 import os
 
 import pytest
@@ -9,6 +10,7 @@ from cgtrack_deploy.errors import CheckpointError, DatasetError
 from cgtrack_deploy.models.cgtrack import CGTrack
 from cgtrack_deploy.training.engine import CHECKPOINT_NAME, load_training_state, train
 from cgtrack_deploy.training.train_config import TrainConfig
+from helpers.training import restore_torch_threads  # noqa: F401 (an autouse fixture)
 
 MINI = Variant("mini", "test", (32, 64, 96), 16, (2, 2, 2), (1, 1, 1), 0.1)  # drop path on: RNG must resume too
 
@@ -19,17 +21,20 @@ def mini_model(cfg):
 
 
 def config(output, **over):
-    base = dict(variant="t", output=str(output), data=[{"kind": "synthetic", "clips": 2, "frames": 12, "seed": 3}],
-                epochs=2, samples_per_epoch=4, batch_size=2, lr=1e-3, lr_drop_at=0.5, threads=1, log_every=1)
+    base = dict(
+        variant="t",
+        output=str(output),
+        data=[{"kind": "synthetic", "clips": 2, "frames": 12, "seed": 3}],
+        epochs=2,
+        samples_per_epoch=4,
+        batch_size=2,
+        lr=1e-3,
+        lr_drop_at=0.5,
+        threads=1,
+        log_every=1,
+    )
     base.update(over)
     return TrainConfig(**base)
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
 
 
 def weights(path):
@@ -74,5 +79,6 @@ def test_checkpoint_written_atomically_each_epoch(tmp_path):
     out = tmp_path / "run"
     train(config(out, epochs=1), model_factory=mini_model, progress=False)
     assert sorted(f for f in os.listdir(out) if not f.startswith(".")) == sorted(
-        [CHECKPOINT_NAME, "model.pth", "log.jsonl"])
+        [CHECKPOINT_NAME, "model.pth", "log.jsonl"]
+    )
     assert not [f for f in os.listdir(out) if f.startswith(".tmp")]

@@ -1,4 +1,5 @@
 """Sampler geometry: after jitter and flip the target sits in the search crop where the box and heat map say."""
+
 import numpy as np
 import pytest
 import torch
@@ -16,7 +17,7 @@ MEAN0, STD0 = Tracking().mean[0], Tracking().std[0]
 def frame_with_target(box, shape=(360, 480)):
     image = np.full(shape + (3,), BACKGROUND, np.uint8)
     x, y, w, h = box
-    image[y:y + h, x:x + w] = 250
+    image[y : y + h, x : x + w] = 250
     return image
 
 

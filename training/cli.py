@@ -1,10 +1,11 @@
 """cgtrack-train: train CGTrack (paper recipe by default), and evaluate a result on held-out synthetic clips.
 
-    cgtrack-train --variant t --got10k /data/got10k --lasot /data/lasot --coco /data/coco/train2017 ann.json
-    torchrun --nproc_per_node 4 -m cgtrack_deploy.training.cli --variant b --got10k ...   # several GPUs
-    cgtrack-train --resume runs/t/checkpoint.pth
-    cgtrack-train evaluate --weights runs/t/model.pth --onnx runs/t/model.onnx
+cgtrack-train --variant t --got10k /data/got10k --lasot /data/lasot --coco /data/coco/train2017 ann.json
+torchrun --nproc_per_node 4 -m cgtrack_deploy.training.cli --variant b --got10k ...   # several GPUs
+cgtrack-train --resume runs/t/checkpoint.pth
+cgtrack-train evaluate --weights runs/t/model.pth --onnx runs/t/model.onnx
 """
+
 from __future__ import annotations
 
 import json
@@ -64,54 +65,120 @@ DEFAULTS = TrainConfig()  # the paper's recipe: every training default below is 
 @click.option("--got10k", multiple=True, type=click.Path(exists=True, file_okay=False), help="GOT-10k root")
 @click.option("--lasot", multiple=True, type=click.Path(exists=True, file_okay=False), help="LaSOT root")
 @click.option("--trackingnet", multiple=True, type=click.Path(exists=True, file_okay=False), help="TrackingNet root")
-@click.option("--coco", multiple=True, nargs=2, type=click.Path(exists=True), metavar="IMAGES ANNOTATIONS",
-              help="COCO-style image folder and JSON annotation file")
+@click.option(
+    "--coco",
+    multiple=True,
+    nargs=2,
+    type=click.Path(exists=True),
+    metavar="IMAGES ANNOTATIONS",
+    help="COCO-style image folder and JSON annotation file",
+)
 @click.option("--synthetic", type=int, default=0, help="also train on this many synthetic clips")
 @click.option("--synthetic-frames", type=int, default=60, show_default=True)
 @click.option("--ratio", "ratios", multiple=True, help="dataset sampling weight, NAME=WEIGHT (default 1 each)")
-@click.option("--epochs", type=int, default=DEFAULTS.epochs, show_default=True,
-              help="run length: epochs x (samples-per-epoch // batch-size) optimisation steps")
+@click.option(
+    "--epochs",
+    type=int,
+    default=DEFAULTS.epochs,
+    show_default=True,
+    help="run length: epochs x (samples-per-epoch // batch-size) optimisation steps",
+)
 @click.option("--samples-per-epoch", type=int, default=DEFAULTS.samples_per_epoch, show_default=True)
 @click.option("--batch-size", type=int, default=DEFAULTS.batch_size, show_default=True, help="global batch size")
 @click.option("--lr", type=float, default=DEFAULTS.lr, show_default=True)
 @click.option("--weight-decay", type=float, default=DEFAULTS.weight_decay, show_default=True)
-@click.option("--lr-drop-at", type=float, default=DEFAULTS.lr_drop_at, show_default=True,
-              help="lr x0.1 from this epoch fraction")
-@click.option("--grad-clip", type=float, default=DEFAULTS.grad_clip, show_default=True,
-              help="max gradient norm (0: off)")
-@click.option("--max-gap", type=int, default=DEFAULTS.max_gap, show_default=True,
-              help="max frames between template and search")
+@click.option(
+    "--lr-drop-at", type=float, default=DEFAULTS.lr_drop_at, show_default=True, help="lr x0.1 from this epoch fraction"
+)
+@click.option(
+    "--grad-clip", type=float, default=DEFAULTS.grad_clip, show_default=True, help="max gradient norm (0: off)"
+)
+@click.option(
+    "--max-gap", type=int, default=DEFAULTS.max_gap, show_default=True, help="max frames between template and search"
+)
 @click.option("--seed", type=int, default=DEFAULTS.seed, show_default=True)
-@click.option("--workers", type=int, default=DEFAULTS.workers, show_default=True,
-              help="data-loader worker processes")
-@click.option("--threads", type=int, default=DEFAULTS.threads, show_default=True,
-              help="torch CPU threads (0: torch's default)")
-@click.option("--max-minutes", type=float, default=DEFAULTS.max_minutes, show_default=True,
-              help="safety net: if the run is not finished after this many minutes of training, write its "
-                   "checkpoint and fail (exit 1); --resume continues it (0: no limit)")
-@click.option("--init", "init_path", type=click.Path(exists=True, dir_okay=False),
-              help="HiT or LeViT ImageNet checkpoint for the backbone")
-@click.option("--init-kind", default=DEFAULTS.init_kind, show_default=True,
-              type=click.Choice(["auto", "hit", "levit"]))
-@click.option("--center-jitter", type=float, default=DEFAULTS.center_jitter, show_default=True,
-              help="search centre jitter (OSTrack)")
-@click.option("--scale-jitter", type=float, default=DEFAULTS.scale_jitter, show_default=True,
-              help="search scale jitter (OSTrack)")
-@click.option("--score-prior", type=float, default=DEFAULTS.score_prior, show_default=True,
-              help="start the score head at this probability (CenterNet bias init, e.g. 0.1); 0: off")
-@click.option("--device", default=DEFAULTS.device, show_default=True,
-              help="auto (CUDA if available, else CPU), cpu, cuda")
-@click.option("--resume", type=click.Path(exists=True, dir_okay=False),
-              help="continue a run from its checkpoint.pth (its settings; --max-minutes/--workers/--threads may "
-                   "change)")
+@click.option("--workers", type=int, default=DEFAULTS.workers, show_default=True, help="data-loader worker processes")
+@click.option(
+    "--threads", type=int, default=DEFAULTS.threads, show_default=True, help="torch CPU threads (0: torch's default)"
+)
+@click.option(
+    "--max-minutes",
+    type=float,
+    default=DEFAULTS.max_minutes,
+    show_default=True,
+    help="safety net: if the run is not finished after this many minutes of training, write its "
+    "checkpoint and fail (exit 1); --resume continues it (0: no limit)",
+)
+@click.option(
+    "--init",
+    "init_path",
+    type=click.Path(exists=True, dir_okay=False),
+    help="HiT or LeViT ImageNet checkpoint for the backbone",
+)
+@click.option("--init-kind", default=DEFAULTS.init_kind, show_default=True, type=click.Choice(["auto", "hit", "levit"]))
+@click.option(
+    "--center-jitter",
+    type=float,
+    default=DEFAULTS.center_jitter,
+    show_default=True,
+    help="search centre jitter (OSTrack)",
+)
+@click.option(
+    "--scale-jitter", type=float, default=DEFAULTS.scale_jitter, show_default=True, help="search scale jitter (OSTrack)"
+)
+@click.option(
+    "--score-prior",
+    type=float,
+    default=DEFAULTS.score_prior,
+    show_default=True,
+    help="start the score head at this probability (CenterNet bias init, e.g. 0.1); 0: off",
+)
+@click.option(
+    "--device", default=DEFAULTS.device, show_default=True, help="auto (CUDA if available, else CPU), cpu, cuda"
+)
+@click.option(
+    "--resume",
+    type=click.Path(exists=True, dir_okay=False),
+    help="continue a run from its checkpoint.pth (its settings; --max-minutes/--workers/--threads may change)",
+)
 @click.option("--copy-weights", type=click.Path(dir_okay=False), help="also copy the final model.pth here")
 @click.option("--force", is_flag=True, help="start over in an output folder that already holds a run")
 @click.option("--no-progress", is_flag=True, help="no progress bar (log lines only)")
 @click.pass_context
-def main(ctx, variant, output, got10k, lasot, trackingnet, coco, synthetic, synthetic_frames, ratios, epochs,
-         samples_per_epoch, batch_size, lr, weight_decay, lr_drop_at, grad_clip, max_gap, seed, workers, threads,
-         max_minutes, init_path, init_kind, center_jitter, scale_jitter, score_prior, device, resume, copy_weights,
-         force, no_progress):
+def main(
+    ctx,
+    variant,
+    output,
+    got10k,
+    lasot,
+    trackingnet,
+    coco,
+    synthetic,
+    synthetic_frames,
+    ratios,
+    epochs,
+    samples_per_epoch,
+    batch_size,
+    lr,
+    weight_decay,
+    lr_drop_at,
+    grad_clip,
+    max_gap,
+    seed,
+    workers,
+    threads,
+    max_minutes,
+    init_path,
+    init_kind,
+    center_jitter,
+    scale_jitter,
+    score_prior,
+    device,
+    resume,
+    copy_weights,
+    force,
+    no_progress,
+):
     """Train CGTrack; the defaults are the paper's recipe."""
     if ctx.invoked_subcommand is not None:
         return
@@ -124,32 +191,59 @@ def main(ctx, variant, output, got10k, lasot, trackingnet, coco, synthetic, synt
             saved = load_training_state(resume)["train_config"]
             names = {f.name for f in fields(TrainConfig)}
             cfg = TrainConfig(**{k: v for k, v in saved.items() if k in names})
-            cfg = replace(cfg, max_minutes=max_minutes, workers=workers, threads=threads or cfg.threads,
-                          output=os.path.dirname(os.path.abspath(resume)) if output is None else output)
+            cfg = replace(
+                cfg,
+                max_minutes=max_minutes,
+                workers=workers,
+                threads=threads or cfg.threads,
+                output=os.path.dirname(os.path.abspath(resume)) if output is None else output,
+            )
         else:
             specs = data_specs(got10k, lasot, trackingnet, coco, synthetic, synthetic_frames, ratios)
             if not specs:
-                raise click.UsageError("no training data: give --got10k, --lasot, --trackingnet, --coco and/or "
-                                       "--synthetic N")
-            cfg = TrainConfig(variant=variant, output=output or "", data=specs, epochs=epochs,
-                              samples_per_epoch=samples_per_epoch, batch_size=batch_size, lr=lr,
-                              weight_decay=weight_decay, lr_drop_at=lr_drop_at, grad_clip=grad_clip,
-                              max_gap=max_gap, seed=seed, workers=workers, threads=threads, max_minutes=max_minutes,
-                              init=os.path.abspath(init_path) if init_path else None, init_kind=init_kind,
-                              center_jitter=center_jitter, scale_jitter=scale_jitter, score_prior=score_prior,
-                              device=device)
+                raise click.UsageError(
+                    "no training data: give --got10k, --lasot, --trackingnet, --coco and/or --synthetic N"
+                )
+            cfg = TrainConfig(
+                variant=variant,
+                output=output or "",
+                data=specs,
+                epochs=epochs,
+                samples_per_epoch=samples_per_epoch,
+                batch_size=batch_size,
+                lr=lr,
+                weight_decay=weight_decay,
+                lr_drop_at=lr_drop_at,
+                grad_clip=grad_clip,
+                max_gap=max_gap,
+                seed=seed,
+                workers=workers,
+                threads=threads,
+                max_minutes=max_minutes,
+                init=os.path.abspath(init_path) if init_path else None,
+                init_kind=init_kind,
+                center_jitter=center_jitter,
+                scale_jitter=scale_jitter,
+                score_prior=score_prior,
+                device=device,
+            )
             existing = os.path.join(cfg.output, CHECKPOINT_NAME)
             if os.path.exists(existing) and not force:
-                raise click.UsageError(f"{cfg.output} already holds a run ({CHECKPOINT_NAME}); use --resume "
-                                       f"{existing} to continue it or --force to start over")
+                raise click.UsageError(
+                    f"{cfg.output} already holds a run ({CHECKPOINT_NAME}); use --resume "
+                    f"{existing} to continue it or --force to start over"
+                )
         if cfg.threads:
             import torch
 
             torch.set_num_threads(cfg.threads)
         main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 talks
         if main_process:
-            click.echo(f"cgtrack-train: {cfg.total_steps} steps ({cfg.epochs} epochs x {cfg.steps_per_epoch} of "
-                       f"batch {cfg.batch_size}); {json.dumps(asdict(cfg))}", err=True)
+            click.echo(
+                f"cgtrack-train: {cfg.total_steps} steps ({cfg.epochs} epochs x {cfg.steps_per_epoch} of "
+                f"batch {cfg.batch_size}); {json.dumps(asdict(cfg))}",
+                err=True,
+            )
         summary = train(cfg, resume=resume, progress=not no_progress)
         if copy_weights and main_process:
             with atomic_output(copy_weights) as tmp:
@@ -163,16 +257,29 @@ def main(ctx, variant, output, got10k, lasot, trackingnet, coco, synthetic, synt
 
 @main.command("evaluate")
 @click.option("--weights", type=click.Path(exists=True, dir_okay=False), help="trained weights (model.pth)")
-@click.option("--random", "random_init", is_flag=True,
-              help="evaluate the untrained model cgtrack-train starts from (seeded PyTorch default init)")
+@click.option(
+    "--random",
+    "random_init",
+    is_flag=True,
+    help="evaluate the untrained model cgtrack-train starts from (seeded PyTorch default init)",
+)
 @click.option("--variant", default=DEFAULTS.variant, show_default=True, type=click.Choice(["t", "s", "b"]))
 @click.option("--seed", type=int, default=DEFAULTS.seed, show_default=True, help="init seed for --random")
 @click.option("--clips", type=int, default=20, show_default=True)
 @click.option("--frames", type=int, default=100, show_default=True)
-@click.option("--first", type=click.IntRange(min=0), default=0, show_default=True,
-              help="start at this held-out clip (e.g. 100: a validation set apart from the reported clips 0..)")
-@click.option("--onnx", "onnx_path", type=click.Path(dir_okay=False),
-              help="export the model to this ONNX file (unless it exists) and evaluate the ONNX tracker too")
+@click.option(
+    "--first",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="start at this held-out clip (e.g. 100: a validation set apart from the reported clips 0..)",
+)
+@click.option(
+    "--onnx",
+    "onnx_path",
+    type=click.Path(dir_okay=False),
+    help="export the model to this ONNX file (unless it exists) and evaluate the ONNX tracker too",
+)
 @click.option("--threads", type=int, default=1, show_default=True)
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write the numbers here as JSON")
 def evaluate_command(weights, random_init, variant, seed, clips, frames, first, onnx_path, threads, json_path):

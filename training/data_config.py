@@ -1,4 +1,5 @@
 """Which datasets a run trains on, as plain data (stored in the checkpoint so --resume rebuilds the same stream)."""
+
 from __future__ import annotations
 
 from typing import Dict, List
@@ -28,8 +29,9 @@ def build_sources(specs: List[Dict[str, object]]) -> List[Source]:
         elif kind == "coco":
             sequences = datasets.coco(str(spec["images"]), str(spec["annotations"]))
         elif kind == "synthetic":
-            sequences = synthetic_sequences(int(spec.get("clips", 100)), int(spec.get("frames", 60)),
-                                            int(spec.get("seed", 0)))
+            sequences = synthetic_sequences(
+                int(spec.get("clips", 100)), int(spec.get("frames", 60)), int(spec.get("seed", 0))
+            )
         else:
             raise DatasetError(f"dataset kind {kind!r}: choose one of {', '.join(KINDS)}")
         sources.append(Source(str(kind), sequences, weight))

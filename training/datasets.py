@@ -12,12 +12,14 @@ unpack:
 Frame folders are listed, and their counts checked against the boxes, when a reader runs, so that a broken
 copy fails before training starts.
 """
+
 from __future__ import annotations
 
 import json
 import os
 from pathlib import Path
-from typing import List, Optional, Sequence as Seq
+from typing import List, Optional
+from typing import Sequence as Seq
 
 import numpy as np
 
@@ -28,7 +30,7 @@ from cgtrack_deploy.sequence import FrameFiles, Sequence
 
 
 def _listed(sequence: Sequence) -> Sequence:
-    sequence.frames  # lists the frame files and checks their count against the boxes
+    _ = sequence.frames  # lists the frame files and checks their count against the boxes
     return sequence
 
 
@@ -87,8 +89,9 @@ def trackingnet(root: str, chunks: Optional[Seq[int]] = None) -> List[Sequence]:
     """TrackingNet sequences in root/TRAIN_<k>/ (all chunks found, or the given chunk numbers)."""
     if not os.path.isdir(root):
         raise DatasetError(f"{root}: TrackingNet root not found")
-    chunk_dirs = ([f"TRAIN_{k}" for k in chunks] if chunks is not None
-                  else [d for d in _subdirs(root) if d.startswith("TRAIN_")])
+    chunk_dirs = (
+        [f"TRAIN_{k}" for k in chunks] if chunks is not None else [d for d in _subdirs(root) if d.startswith("TRAIN_")]
+    )
     sequences = []
     for chunk in chunk_dirs:
         anno_dir = os.path.join(root, chunk, "anno")

@@ -7,6 +7,7 @@ Reproducibility: every training pair is a function of (seed, epoch, sample index
 (drop path) is saved and restored; the data loader gets its own generator so it never draws from the global one.
 On CPU with the same thread count a run, interrupted and resumed or not, ends with bit-identical parameters.
 """
+
 from __future__ import annotations
 
 import json
@@ -126,23 +127,39 @@ def load_training_state(path: str) -> dict:
         raise CheckpointError(f"resume checkpoint {path}: not readable with weights_only=True ({first})") from None
     for key in ("model", "optimizer", "scheduler", "sampler", "position", "rng", "train_config"):
         if key not in state:
-            raise CheckpointError(f"resume checkpoint {path}: field '{key}' missing; is it a training checkpoint "
-                                  f"written by cgtrack-train?")
+            raise CheckpointError(
+                f"resume checkpoint {path}: field '{key}' missing; is it a training checkpoint "
+                f"written by cgtrack-train?"
+            )
     return state
 
 
 def training_payload(model, optimizer, scheduler, sampler, epoch, step, cfg, history) -> dict:
     from cgtrack_deploy.models.checkpoint import FORMAT, FORMAT_VERSION
 
-    return {"format": FORMAT, "format_version": FORMAT_VERSION, "config": dict(model.config),
-            "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-            "sampler": sampler.state_dict(), "position": {"epoch": epoch, "step": step}, "rng": rng_state(),
-            "train_config": asdict(cfg), "weights_info": dict(getattr(model, "weights_info", {})),
-            "history": history}
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "config": dict(model.config),
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "sampler": sampler.state_dict(),
+        "position": {"epoch": epoch, "step": step},
+        "rng": rng_state(),
+        "train_config": asdict(cfg),
+        "weights_info": dict(getattr(model, "weights_info", {})),
+        "history": history,
+    }
 
 
-def train(cfg: TrainConfig, resume: Optional[str] = None, model_factory: Optional[Callable] = None,
-          stop_after_steps: Optional[int] = None, progress: bool = True) -> dict:
+def train(
+    cfg: TrainConfig,
+    resume: Optional[str] = None,
+    model_factory: Optional[Callable] = None,
+    stop_after_steps: Optional[int] = None,
+    progress: bool = True,
+) -> dict:
     """Run (or continue) training for cfg.total_steps steps; returns a summary.
 
     Raises TimeLimitError when cfg.max_minutes of this invocation pass before the last step; the checkpoint
@@ -175,8 +192,9 @@ def train(cfg: TrainConfig, resume: Optional[str] = None, model_factory: Optiona
     model.to(device).train()
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, [cfg.lr_drop_epoch], gamma=0.1)
-    augment = AugmentConfig(center_jitter=cfg.center_jitter, scale_jitter=cfg.scale_jitter,
-                            tracking=get_variant(cfg.variant).tracking)
+    augment = AugmentConfig(
+        center_jitter=cfg.center_jitter, scale_jitter=cfg.scale_jitter, tracking=get_variant(cfg.variant).tracking
+    )
     sampler = PairSampler(build_sources(cfg.data), cfg.samples_per_epoch, cfg.max_gap, cfg.seed, augment)
     dataset = PairDataset(sampler)
     torch.manual_seed(cfg.seed)
@@ -215,13 +233,25 @@ def train(cfg: TrainConfig, resume: Optional[str] = None, model_factory: Optiona
     while epoch < cfg.epochs and stop is None:
         dataset.epoch = epoch
         steps = range(start_step, cfg.steps_per_epoch)
-        batches = [list(range(s * cfg.batch_size + ddp.rank * local_batch,
-                               s * cfg.batch_size + (ddp.rank + 1) * local_batch)) for s in steps]
-        loader = torch.utils.data.DataLoader(dataset, batch_sampler=batches, num_workers=cfg.workers,
-                                             generator=torch.Generator().manual_seed(cfg.seed),
-                                             persistent_workers=False)
-        bar = tqdm(total=cfg.steps_per_epoch, initial=start_step, desc=f"epoch {epoch + 1}/{cfg.epochs}",
-                   disable=not (progress and ddp.main), dynamic_ncols=True, mininterval=2.0)
+        batches = [
+            list(range(s * cfg.batch_size + ddp.rank * local_batch, s * cfg.batch_size + (ddp.rank + 1) * local_batch))
+            for s in steps
+        ]
+        loader = torch.utils.data.DataLoader(
+            dataset,
+            batch_sampler=batches,
+            num_workers=cfg.workers,
+            generator=torch.Generator().manual_seed(cfg.seed),
+            persistent_workers=False,
+        )
+        bar = tqdm(
+            total=cfg.steps_per_epoch,
+            initial=start_step,
+            desc=f"epoch {epoch + 1}/{cfg.epochs}",
+            disable=not (progress and ddp.main),
+            dynamic_ncols=True,
+            mininterval=2.0,
+        )
         tick, tick_samples = time.monotonic(), 0
         step = start_step
         for step, batch in zip(steps, loader):
@@ -243,9 +273,14 @@ def train(cfg: TrainConfig, resume: Optional[str] = None, model_factory: Optiona
             bar.set_postfix({k: f"{v:.3f}" for k, v in parts.items()} | {"samples/s": f"{rate:.1f}"}, refresh=False)
             bar.update(1)
             if ddp.main and ((step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps_per_epoch):
-                record = {"epoch": epoch + 1, "step": step + 1, "lr": optimizer.param_groups[0]["lr"],
-                          "samples_per_s": round(rate, 2), "elapsed_s": round(time.monotonic() - started, 1),
-                          **{k: round(v, 5) for k, v in parts.items()}}
+                record = {
+                    "epoch": epoch + 1,
+                    "step": step + 1,
+                    "lr": optimizer.param_groups[0]["lr"],
+                    "samples_per_s": round(rate, 2),
+                    "elapsed_s": round(time.monotonic() - started, 1),
+                    **{k: round(v, 5) for k, v in parts.items()},
+                }
                 history.append(record)
                 with open(log_path, "a", encoding="utf-8") as handle:
                     handle.write(json.dumps(record) + "\n")
@@ -260,23 +295,36 @@ def train(cfg: TrainConfig, resume: Optional[str] = None, model_factory: Optiona
         else:
             start_step = step + 1
         if ddp.main:
-            save_torch_atomic(training_payload(model, optimizer, scheduler, sampler, epoch, start_step, cfg, history),
-                        checkpoint_path)
+            save_torch_atomic(
+                training_payload(model, optimizer, scheduler, sampler, epoch, start_step, cfg, history), checkpoint_path
+            )
     steps_done = epoch * cfg.steps_per_epoch + start_step
     finished = steps_done == cfg.total_steps
     if ddp.main and finished:
         from cgtrack_deploy.models.checkpoint import save_checkpoint
 
-        save_checkpoint(model, weights_path, training={"epochs_done": epoch, "steps_done": steps_done,
-                                                       "finished": True, "train_config": asdict(cfg)})
+        save_checkpoint(
+            model,
+            weights_path,
+            training={"epochs_done": epoch, "steps_done": steps_done, "finished": True, "train_config": asdict(cfg)},
+        )
     if ddp.world > 1:  # the checkpoint (and model.pth) are on disk before any process returns or fails
         torch.distributed.barrier()
     if not finished and stop == "time":
-        raise TimeLimitError(f"time limit --max-minutes {cfg.max_minutes:g} reached after {steps_done} of "
-                             f"{cfg.total_steps} steps ({epoch} of {cfg.epochs} epochs complete): the run is not "
-                             f"finished and {WEIGHTS_NAME} was not written; continue it with cgtrack-train "
-                             f"--resume {checkpoint_path}")
-    return {"output": cfg.output, "steps_done": steps_done, "steps_total": cfg.total_steps,
-            "epochs_done": epoch, "finished": finished, "weights": weights_path if finished else None,
-            "checkpoint": checkpoint_path, "elapsed_s": time.monotonic() - started,
-            "last": history[-1] if history else None}
+        raise TimeLimitError(
+            f"time limit --max-minutes {cfg.max_minutes:g} reached after {steps_done} of "
+            f"{cfg.total_steps} steps ({epoch} of {cfg.epochs} epochs complete): the run is not "
+            f"finished and {WEIGHTS_NAME} was not written; continue it with cgtrack-train "
+            f"--resume {checkpoint_path}"
+        )
+    return {
+        "output": cfg.output,
+        "steps_done": steps_done,
+        "steps_total": cfg.total_steps,
+        "epochs_done": epoch,
+        "finished": finished,
+        "weights": weights_path if finished else None,
+        "checkpoint": checkpoint_path,
+        "elapsed_s": time.monotonic() - started,
+        "last": history[-1] if history else None,
+    }

@@ -1,5 +1,6 @@
 """Tracking quality on held-out synthetic clips: mean IoU and success AUC, PyTorch and ONNX trackers, and how
 closely the two agree. The clips use seeds from synthetic_source.HELD_OUT_SEED up, never used for training."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -21,8 +22,9 @@ class ClipResult:
 
 
 def held_out_clips(n_clips: int, n_frames: int, first: int = 0):
-    return [(HELD_OUT_SEED + first + k, synthetic_clip(n_frames, seed=HELD_OUT_SEED + first + k))
-            for k in range(n_clips)]
+    return [
+        (HELD_OUT_SEED + first + k, synthetic_clip(n_frames, seed=HELD_OUT_SEED + first + k)) for k in range(n_clips)
+    ]
 
 
 def run_tracker(tracker, clips) -> List[ClipResult]:
@@ -38,9 +40,11 @@ def quality(results: List[ClipResult]) -> Dict[str, float]:
     """Mean IoU over all frames and clips; success AUC as OPE (clips weighted equally)."""
     per_clip_iou = [iou(r.boxes, r.gt) for r in results]
     curves = np.stack([success_curve(v) for v in per_clip_iou])
-    return {"mean_iou": float(np.mean(np.concatenate(per_clip_iou))),
-            "success_auc": auc(curves.mean(axis=0)),
-            "clip_mean_iou_min": float(min(v.mean() for v in per_clip_iou))}
+    return {
+        "mean_iou": float(np.mean(np.concatenate(per_clip_iou))),
+        "success_auc": auc(curves.mean(axis=0)),
+        "clip_mean_iou_min": float(min(v.mean() for v in per_clip_iou)),
+    }
 
 
 def agreement(a: List[ClipResult], b: List[ClipResult]) -> Dict[str, float]:
@@ -49,22 +53,30 @@ def agreement(a: List[ClipResult], b: List[ClipResult]) -> Dict[str, float]:
     boxes_b = np.concatenate([r.boxes for r in b])
     overlap = iou(boxes_a, boxes_b)
     corner = np.abs(boxes_a - boxes_b).max(axis=1)
-    return {"frames": int(len(overlap)), "mean_iou_between": float(overlap.mean()),
-            "min_iou_between": float(overlap.min()), "max_box_diff_px": float(corner.max()),
-            "share_within_0.5px": float(np.mean(corner <= 0.5))}
+    return {
+        "frames": int(len(overlap)),
+        "mean_iou_between": float(overlap.mean()),
+        "min_iou_between": float(overlap.min()),
+        "max_box_diff_px": float(corner.max()),
+        "share_within_0.5px": float(np.mean(corner <= 0.5)),
+    }
 
 
-def evaluate(model, clips: int = 20, frames: int = 100, onnx_path: Optional[str] = None,
-             threads: int = 1, first: int = 0) -> Dict[str, object]:
+def evaluate(
+    model, clips: int = 20, frames: int = 100, onnx_path: Optional[str] = None, threads: int = 1, first: int = 0
+) -> Dict[str, object]:
     """Evaluate a PyTorch CGTrack (and, given onnx_path, its exported ONNX file) on held-out clips
     (seeds HELD_OUT_SEED + first onwards)."""
     from cgtrack_deploy.export.torch_network import torch_tracker
     from cgtrack_deploy.tracker import Tracker
 
     data = held_out_clips(clips, frames, first)
-    report: Dict[str, object] = {"clips": clips, "frames_per_clip": frames,
-                                 "seeds": [data[0][0], data[-1][0]],
-                                 "weights": dict(getattr(model, "weights_info", {}) or {})}
+    report: Dict[str, object] = {
+        "clips": clips,
+        "frames_per_clip": frames,
+        "seeds": [data[0][0], data[-1][0]],
+        "weights": dict(getattr(model, "weights_info", {}) or {}),
+    }
     torch_results = run_tracker(torch_tracker(model.eval()), data)
     report["pytorch"] = quality(torch_results)
     if onnx_path is not None:
@@ -75,16 +87,22 @@ def evaluate(model, clips: int = 20, frames: int = 100, onnx_path: Optional[str]
 
 
 def format_report(report: Dict[str, object]) -> str:
-    lines = [f"held-out synthetic clips: {report['clips']} x {report['frames_per_clip']} frames "
-             f"(seeds {report['seeds'][0]}..{report['seeds'][1]}); weights: {report['weights'].get('source')}"]
+    lines = [
+        f"held-out synthetic clips: {report['clips']} x {report['frames_per_clip']} frames "
+        f"(seeds {report['seeds'][0]}..{report['seeds'][1]}); weights: {report['weights'].get('source')}"
+    ]
     for backend in ("pytorch", "onnx"):
         if backend in report:
             q = report[backend]
-            lines.append(f"  {backend:8s} mean IoU {q['mean_iou']:.3f}   success AUC {q['success_auc']:.3f}   "
-                         f"worst clip mean IoU {q['clip_mean_iou_min']:.3f}")
+            lines.append(
+                f"  {backend:8s} mean IoU {q['mean_iou']:.3f}   success AUC {q['success_auc']:.3f}   "
+                f"worst clip mean IoU {q['clip_mean_iou_min']:.3f}"
+            )
     if "onnx_vs_pytorch" in report:
         a = report["onnx_vs_pytorch"]
-        lines.append(f"  ONNX vs PyTorch boxes over {a['frames']} frames: mean IoU {a['mean_iou_between']:.6f}, "
-                     f"min IoU {a['min_iou_between']:.6f}, max corner diff {a['max_box_diff_px']:.4f} px, "
-                     f"{100 * a['share_within_0.5px']:.1f}% of frames within 0.5 px")
+        lines.append(
+            f"  ONNX vs PyTorch boxes over {a['frames']} frames: mean IoU {a['mean_iou_between']:.6f}, "
+            f"min IoU {a['min_iou_between']:.6f}, max corner diff {a['max_box_diff_px']:.4f} px, "
+            f"{100 * a['share_within_0.5px']:.1f}% of frames within 0.5 px"
+        )
     return "\n".join(lines)

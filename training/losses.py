@@ -3,6 +3,7 @@
 The box is decoded at the ground-truth peak cell (not at the predicted argmax), so the box terms train the
 offset and size maps where the runtime will read them once the score map is right.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -74,15 +75,20 @@ def peak_hit_rate(score: torch.Tensor, cells: torch.Tensor) -> float:
     return float(hit.float().mean())
 
 
-@dataclass
+@dataclass(frozen=True)
 class LossWeights:
     focal: float = FOCAL_WEIGHT
     giou: float = GIOU_WEIGHT
     l1: float = L1_WEIGHT
 
 
-def tracking_loss(score: torch.Tensor, offset: torch.Tensor, size: torch.Tensor, gt_boxes: torch.Tensor,
-                  weights: LossWeights = LossWeights()) -> Tuple[torch.Tensor, Dict[str, float]]:
+def tracking_loss(
+    score: torch.Tensor,
+    offset: torch.Tensor,
+    size: torch.Tensor,
+    gt_boxes: torch.Tensor,
+    weights: LossWeights = LossWeights(),
+) -> Tuple[torch.Tensor, Dict[str, float]]:
     """Total loss and its parts for network outputs and gt boxes (B, 4) normalised top-left xywh in the crop."""
     feat = score.shape[-1]
     target = gaussian_heatmap(gt_boxes, feat).to(score.device)
@@ -94,8 +100,12 @@ def tracking_loss(score: torch.Tensor, offset: torch.Tensor, size: torch.Tensor,
     loss_giou = (1 - giou_values).mean()
     loss_l1 = torch.nn.functional.l1_loss(pred_xyxy, gt_xyxy)
     total = weights.focal * loss_focal + weights.giou * loss_giou + weights.l1 * loss_l1
-    parts = {"loss": float(total.detach()), "focal": float(loss_focal.detach()), "giou": float(loss_giou.detach()),
-             "l1": float(loss_l1.detach()), "iou": float(iou.detach().mean()),
-             "peak_hit": peak_hit_rate(score.detach(), cells)}
+    parts = {
+        "loss": float(total.detach()),
+        "focal": float(loss_focal.detach()),
+        "giou": float(loss_giou.detach()),
+        "l1": float(loss_l1.detach()),
+        "iou": float(iou.detach().mean()),
+        "peak_hit": peak_hit_rate(score.detach(), cells),
+    }
     return total, parts
-

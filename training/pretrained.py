@@ -5,6 +5,7 @@ HiT's backbone module names minus the `backbone.body.` prefix and the same block
 the attention-bias tables (LeViT's 14x14/7x7/4x4 single-image grid, not HiT's dual-image one), which stay at
 their initial values, and the ImageNet classifier.
 """
+
 from __future__ import annotations
 
 import os
@@ -32,16 +33,19 @@ class InitReport:
     not_initialised: List[str] = field(default_factory=list)  # model backbone keys left at their seeded init
 
     def summary(self) -> str:
-        return (f"{self.path} ({self.kind}): {len(self.loaded)} backbone tensors loaded, {len(self.skipped)} "
-                f"checkpoint tensors skipped, {len(self.not_initialised)} backbone tensors left at their init")
+        return (
+            f"{self.path} ({self.kind}): {len(self.loaded)} backbone tensors loaded, {len(self.skipped)} "
+            f"checkpoint tensors skipped, {len(self.not_initialised)} backbone tensors left at their init"
+        )
 
 
-def map_levit_keys(state: Dict[str, torch.Tensor], model_state: Dict[str, torch.Tensor]
-                   ) -> Tuple[Dict[str, torch.Tensor], List[Tuple[str, str]]]:
+def map_levit_keys(
+    state: Dict[str, torch.Tensor], model_state: Dict[str, torch.Tensor]
+) -> Tuple[Dict[str, torch.Tensor], List[Tuple[str, str]]]:
     """LeViT ImageNet state dict -> HiT-style keys of `model_state`. Returns (mapped, skipped with reasons)."""
     mapped, skipped = {}, []
     for key, tensor in state.items():
-        key = key[len("module."):] if key.startswith("module.") else key
+        key = key[len("module.") :] if key.startswith("module.") else key
         if key.startswith(LEVIT_CLASSIFIER):
             skipped.append((key, "ImageNet classifier"))
             continue
@@ -73,22 +77,34 @@ def init_backbone(model: nn.Module, path: str, kind: str = "auto") -> InitReport
     if kind == "hit":
         report = load_checkpoint(model, path)
         backbone = [k for k in model.state_dict() if k.startswith(HIT_PREFIX)]
-        return InitReport(path, "hit", loaded=[k for k in report.loaded if k.startswith(HIT_PREFIX)],
-                          skipped=[(k, "not a CGTrack weight") for k in report.unexpected],
-                          not_initialised=[k for k in report.missing if k in backbone])
+        return InitReport(
+            path,
+            "hit",
+            loaded=[k for k in report.loaded if k.startswith(HIT_PREFIX)],
+            skipped=[(k, "not a CGTrack weight") for k in report.unexpected],
+            not_initialised=[k for k in report.missing if k in backbone],
+        )
     if kind != "levit":
         raise CheckpointError(f"checkpoint {path}: init kind {kind!r}: choose auto, hit or levit")
     if any(k.startswith(("stem.", "stages.")) for k in state):
-        raise CheckpointError(f"checkpoint {path}: timm >= 0.6 LeViT names (stem.*, stages.*) are not supported; "
-                              f"use the facebookresearch/LeViT release (patch_embed.*, blocks.*)")
+        raise CheckpointError(
+            f"checkpoint {path}: timm >= 0.6 LeViT names (stem.*, stages.*) are not supported; "
+            f"use the facebookresearch/LeViT release (patch_embed.*, blocks.*)"
+        )
     own = model.state_dict()
     mapped, skipped = map_levit_keys(state, own)
     if not mapped:
-        raise CheckpointError(f"checkpoint {path}: no LeViT tensor fits CGTrack-{model.variant.name.upper()}'s "
-                              f"backbone (first skipped: {skipped[0] if skipped else 'none'}); another variant?")
+        raise CheckpointError(
+            f"checkpoint {path}: no LeViT tensor fits CGTrack-{model.variant.name.upper()}'s "
+            f"backbone (first skipped: {skipped[0] if skipped else 'none'}); another variant?"
+        )
     model.load_state_dict(mapped, strict=False)
     derived = ("attention_bias_idxs", "num_batches_tracked", "attention_biases")
     left = [k for k in own if k.startswith(HIT_PREFIX) and k not in mapped and not k.endswith(derived)]
-    model.weights_info = {"source": os.path.abspath(path), "sha256": file_sha256(path), "kind": "levit-backbone",
-                          "not_initialised": len(left)}
+    model.weights_info = {
+        "source": os.path.abspath(path),
+        "sha256": file_sha256(path),
+        "kind": "levit-backbone",
+        "not_initialised": len(left),
+    }
     return InitReport(path, "levit", loaded=sorted(mapped), skipped=skipped, not_initialised=left)

@@ -4,6 +4,7 @@ The crop is `cgtrack_deploy.processing.sample_target` (the one implementation th
 only chooses the box to crop around and maps the ground truth into the crop with the same geometry
 (`crop_side`, `crop_corner`). Frames come in BGR (OpenCV); the network receives RGB, ImageNet-normalised.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,8 +28,7 @@ class AugmentConfig:
     gray_prob: float = 0.05  # both images turned grey together
 
 
-def jitter_box(box: Sequence[float], rng: np.random.Generator, center_jitter: float,
-               scale_jitter: float) -> np.ndarray:
+def jitter_box(box: Sequence[float], rng: np.random.Generator, center_jitter: float, scale_jitter: float) -> np.ndarray:
     """OSTrack's _get_jittered_box: size * exp(N(0,1) * scale_jitter); centre moved by up to +-max_offset/2
     per axis, max_offset = sqrt(jittered w * h) * center_jitter."""
     box = np.asarray(box, dtype=np.float64)
@@ -60,9 +60,15 @@ def crop_is_valid(box: np.ndarray) -> bool:
     return bool(box[2] > 0 and box[3] > 0 and 0 <= cx < 1 and 0 <= cy < 1)
 
 
-def make_pair(template_image: np.ndarray, template_box: Sequence[float], search_image: np.ndarray,
-              search_box: Sequence[float], rng: np.random.Generator,
-              cfg: AugmentConfig = AugmentConfig(), channel_order: str = "BGR") -> Optional[Dict[str, np.ndarray]]:
+def make_pair(
+    template_image: np.ndarray,
+    template_box: Sequence[float],
+    search_image: np.ndarray,
+    search_box: Sequence[float],
+    rng: np.random.Generator,
+    cfg: AugmentConfig = AugmentConfig(),
+    channel_order: str = "BGR",
+) -> Optional[Dict[str, np.ndarray]]:
     """One training pair, or None if the jittered search crop does not contain the target's centre.
 
     Returns template 3xTxT and search 3xSxS float32 (RGB, normalised) and box (4,) float32: the ground truth in
@@ -86,6 +92,8 @@ def make_pair(template_image: np.ndarray, template_box: Sequence[float], search_
         search = _brightness(search, rng.uniform(low, high))
     template = np.ascontiguousarray(template)
     search = np.ascontiguousarray(search)
-    return {"template": normalize(template, t.mean, t.std, channel_order, "RGB")[0],
-            "search": normalize(search, t.mean, t.std, channel_order, "RGB")[0],
-            "box": gt.astype(np.float32)}
+    return {
+        "template": normalize(template, t.mean, t.std, channel_order, "RGB")[0],
+        "search": normalize(search, t.mean, t.std, channel_order, "RGB")[0],
+        "box": gt.astype(np.float32),
+    }

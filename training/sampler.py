@@ -4,10 +4,12 @@ Every sample is a pure function of (seed, epoch, index): its own random generato
 numbers, so a run resumed from a checkpoint, a run with several data-loader workers and a multi-GPU run see the
 same pairs, and the sampler's whole state is the position (epoch, next step) stored in the checkpoint.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence as Seq, Tuple
+from typing import Dict, List, Optional, Tuple
+from typing import Sequence as Seq
 
 import numpy as np
 
@@ -27,8 +29,15 @@ class Source:
 
 
 class PairSampler:
-    def __init__(self, sources: Seq[Source], samples_per_epoch: int, max_gap: int = 200, seed: int = 0,
-                 augment: AugmentConfig = AugmentConfig(), max_tries: int = 100):
+    def __init__(
+        self,
+        sources: Seq[Source],
+        samples_per_epoch: int,
+        max_gap: int = 200,
+        seed: int = 0,
+        augment: AugmentConfig = AugmentConfig(),
+        max_tries: int = 100,
+    ):
         sources = [s for s in sources if s.weight > 0]
         if not sources:
             raise DatasetError("no training data: give at least one dataset with a positive weight")
@@ -73,13 +82,19 @@ class PairSampler:
             pair = make_pair(template_image, sequence.gt[t], search_image, sequence.gt[s], rng, self.augment)
             if pair is not None:
                 return pair
-        raise DatasetError(f"no valid training pair after {self.max_tries} tries (epoch {epoch}, sample {index}); "
-                           f"are the boxes visible and inside the frames?")
+        raise DatasetError(
+            f"no valid training pair after {self.max_tries} tries (epoch {epoch}, sample {index}); "
+            f"are the boxes visible and inside the frames?"
+        )
 
     def state_dict(self) -> Dict[str, object]:
         """What fixes the sample stream; the position in it (epoch, step) is stored next to it by the engine."""
-        return {"seed": self.seed, "samples_per_epoch": self.samples_per_epoch, "max_gap": self.max_gap,
-                "sources": [[s.name, len(s.sequences), float(s.weight)] for s in self.sources]}
+        return {
+            "seed": self.seed,
+            "samples_per_epoch": self.samples_per_epoch,
+            "max_gap": self.max_gap,
+            "sources": [[s.name, len(s.sequences), float(s.weight)] for s in self.sources],
+        }
 
     def check_state(self, state: Dict[str, object], where: str) -> None:
         """Refuse to resume onto a different sample stream (it would silently break reproducibility)."""
@@ -89,5 +104,7 @@ class PairSampler:
             if isinstance(value, list):
                 theirs = [list(v) for v in theirs] if theirs is not None else None
             if theirs != value:
-                raise DatasetError(f"{where}: sampler {key} was {theirs!r} in the checkpoint, now {value!r}; "
-                                   f"resume with the same data options")
+                raise DatasetError(
+                    f"{where}: sampler {key} was {theirs!r} in the checkpoint, now {value!r}; "
+                    f"resume with the same data options"
+                )

@@ -1,5 +1,6 @@
 """The package's synthetic clips as training sequences, rendered frame by frame on demand (a clip keeps only its
 background canvas and target patch in memory, so hundreds of clips fit)."""
+
 from __future__ import annotations
 
 from typing import List
@@ -15,8 +16,9 @@ def synthetic_sequences(n_clips: int, n_frames: int = 60, seed: int = 0, **clip_
     if n_clips < 1:
         raise ValueError(f"synthetic clips: {n_clips}, need at least 1")
     if seed + n_clips > HELD_OUT_SEED:
-        raise ValueError(f"synthetic training seeds {seed}..{seed + n_clips - 1} reach the held-out range "
-                         f"(>= {HELD_OUT_SEED})")
+        raise ValueError(
+            f"synthetic training seeds {seed}..{seed + n_clips - 1} reach the held-out range (>= {HELD_OUT_SEED})"
+        )
     sequences = []
     for k in range(n_clips):
         clip = synthetic_clip(n_frames, seed=seed + k, **clip_options)

@@ -4,11 +4,11 @@ Boxes are in the search crop, normalised to [0, 1], as top-left x, y, w, h. The 
 round(centre * feat_size) per axis, so the offset the network must predict at that cell lies in [-0.5, 0.5]
 and the runtime decode ((ix + off) / feat_size) recovers the centre exactly.
 """
+
 from __future__ import annotations
 
 import numpy as np
 import torch
-
 
 MIN_OVERLAP = 0.7
 
@@ -17,14 +17,14 @@ def gaussian_radius(width: torch.Tensor, height: torch.Tensor, min_overlap: floa
     """CornerNet's radius formula in the variant OSTrack uses (the uncorrected one), sizes in grid cells."""
     b1 = height + width
     c1 = width * height * (1 - min_overlap) / (1 + min_overlap)
-    r1 = (b1 + torch.sqrt(b1 ** 2 - 4 * c1)) / 2
+    r1 = (b1 + torch.sqrt(b1**2 - 4 * c1)) / 2
     b2 = 2 * (height + width)
     c2 = (1 - min_overlap) * width * height
-    r2 = (b2 + torch.sqrt(b2 ** 2 - 16 * c2)) / 2
+    r2 = (b2 + torch.sqrt(b2**2 - 16 * c2)) / 2
     a3 = 4 * min_overlap
     b3 = -2 * min_overlap * (height + width)
     c3 = (min_overlap - 1) * width * height
-    r3 = (b3 + torch.sqrt(b3 ** 2 - 4 * a3 * c3)) / 2
+    r3 = (b3 + torch.sqrt(b3**2 - 4 * a3 * c3)) / 2
     return torch.minimum(r1, torch.minimum(r2, r3))
 
 
@@ -57,7 +57,7 @@ def gaussian_heatmap(boxes: torch.Tensor, feat_size: int) -> torch.Tensor:
         x, y = int(cells[i, 0]), int(cells[i, 1])
         left, right = min(x, r), min(feat_size - x, r + 1)
         top, bottom = min(y, r), min(feat_size - y, r + 1)
-        patch = kernel[r - top:r + bottom, r - left:r + right]
-        region = maps[i, y - top:y + bottom, x - left:x + right]
-        maps[i, y - top:y + bottom, x - left:x + right] = torch.maximum(region, patch)
+        patch = kernel[r - top : r + bottom, r - left : r + right]
+        region = maps[i, y - top : y + bottom, x - left : x + right]
+        maps[i, y - top : y + bottom, x - left : x + right] = torch.maximum(region, patch)
     return maps.unsqueeze(1)

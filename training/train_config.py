@@ -4,6 +4,7 @@ once: `cgtrack-train` takes its option defaults from this class, and a checkpoin
 The run's length is a number of optimisation steps, `total_steps` = epochs x (samples_per_epoch // batch_size);
 `max_minutes` is a safety net on wall time that makes an unfinished run fail, never a way to end it shorter.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -42,8 +43,10 @@ class TrainConfig:
 
     def __post_init__(self):
         if self.batch_size < 1 or self.epochs < 1 or self.samples_per_epoch < self.batch_size:
-            raise ValueError(f"need epochs >= 1 and samples_per_epoch ({self.samples_per_epoch}) >= batch_size "
-                             f"({self.batch_size}) >= 1")
+            raise ValueError(
+                f"need epochs >= 1 and samples_per_epoch ({self.samples_per_epoch}) >= batch_size "
+                f"({self.batch_size}) >= 1"
+            )
         if not self.max_minutes >= 0:
             raise ValueError(f"max_minutes={self.max_minutes}: must be >= 0 (0: no limit)")
         self.output = self.output or f"runs/cgtrack_{self.variant}"

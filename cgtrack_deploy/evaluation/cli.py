@@ -1,6 +1,7 @@
 """cgtrack-eval: run an exported CGTrack model over a tracking benchmark (UAV123, UAV123@10fps, UAVTrack112,
 OTB100, LaSOT) and score result folders under the one-pass-evaluation conventions of pytracking, pysot-toolkit or
 the got10k toolkit."""
+
 from __future__ import annotations
 
 import os
@@ -8,6 +9,7 @@ from pathlib import Path
 
 import click
 
+from ..atomic import check_output_path, write_text_atomic
 from ..cli_support import run_command, warn_if_oversubscribed
 from ..errors import CGTrackError
 from ..runtimes import runtime_names
@@ -16,7 +18,6 @@ from .datasets import dataset_names, load_dataset
 from .protocols import DEFAULT_PROTOCOL, PROTOCOLS
 from .runner import TrackerFactory, is_finished, plan_threads, result_paths, run_sequences
 from .scoring import measured_fps, score_folders
-from ..atomic import check_output_path, write_text_atomic
 
 PROG = "cgtrack-eval"
 DATASET_HELP = f"benchmark: {', '.join(dataset_names())} (aliases: uav123@10fps, v4rflight112, otb)"
@@ -28,8 +29,10 @@ def check_not_in_dataset(paths, root, what: str) -> None:
     data = os.path.realpath(root).rstrip(os.sep) + os.sep
     for path in paths:
         if path and os.path.lexists(path) and os.path.realpath(path).startswith(data):
-            raise CGTrackError(f"{what} {path} is an existing file inside the dataset folder {root}; refusing to "
-                               f"replace it (write elsewhere)")
+            raise CGTrackError(
+                f"{what} {path} is an existing file inside the dataset folder {root}; refusing to "
+                f"replace it (write elsewhere)"
+            )
 
 
 def result_files(folders) -> list:
@@ -50,22 +53,42 @@ def cli():
     pass
 
 
-@cli.command(help="Track every sequence of a benchmark with an exported model and write standard result files "
-                   "(<results>/<seq>.txt boxes, <seq>_time.txt seconds per frame). Finished sequences are "
-                   "skipped, so an interrupted run resumes.")
+@cli.command(
+    help="Track every sequence of a benchmark with an exported model and write standard result files "
+    "(<results>/<seq>.txt boxes, <seq>_time.txt seconds per frame). Finished sequences are "
+    "skipped, so an interrupted run resumes."
+)
 @click.argument("model", type=click.Path(dir_okay=False))
 @click.option("--dataset", "dataset_name", required=True, help=DATASET_HELP)
 @click.option("--root", required=True, type=click.Path(file_okay=False), help="dataset folder")
 @click.option("--sequences", default=None, help="comma-separated subset of sequence names")
-@click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1),
-              help="parallel worker processes (each runs whole sequences)")
-@click.option("--runtime", type=click.Choice(runtime_names()), default=None,
-              help="runtime that runs the model [default: onnxruntime for .onnx files]")
-@click.option("--threads", default=None, type=click.IntRange(min=1),
-              help="runtime threads in total, divided between the workers [default: CPU count]")
+@click.option(
+    "--workers",
+    default=1,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="parallel worker processes (each runs whole sequences)",
+)
+@click.option(
+    "--runtime",
+    type=click.Choice(runtime_names()),
+    default=None,
+    help="runtime that runs the model [default: onnxruntime for .onnx files]",
+)
+@click.option(
+    "--threads",
+    default=None,
+    type=click.IntRange(min=1),
+    help="runtime threads in total, divided between the workers [default: CPU count]",
+)
 @click.option("--skip-self-test", is_flag=True, help="do not run the model file's self-test (logged)")
-@click.option("--results", "results_dir", default=None, type=click.Path(file_okay=False),
-              help="output folder [default: results/<dataset>/<model name>]")
+@click.option(
+    "--results",
+    "results_dir",
+    default=None,
+    type=click.Path(file_okay=False),
+    help="output folder [default: results/<dataset>/<model name>]",
+)
 @click.option("--quiet", is_flag=True, help="no progress bars")
 def run(model, dataset_name, root, sequences, workers, runtime, threads, skip_self_test, results_dir, quiet):
     if not Path(model).is_file():
@@ -74,36 +97,67 @@ def run(model, dataset_name, root, sequences, workers, runtime, threads, skip_se
     results_dir = Path(results_dir or Path("results") / dataset.name / Path(model).stem)
     if results_dir.exists() and not results_dir.is_dir():
         raise CGTrackError(f"results folder {results_dir} exists and is not a folder")
-    check_not_in_dataset([p for s in dataset.sequences if not is_finished(results_dir, s)
-                          for p in result_paths(results_dir, s.name)], root, "result file")
+    check_not_in_dataset(
+        [p for s in dataset.sequences if not is_finished(results_dir, s) for p in result_paths(results_dir, s.name)],
+        root,
+        "result file",
+    )
     n_workers, per_worker = plan_threads(workers, threads, len(dataset.sequences))
-    warn_if_oversubscribed(PROG, n_workers * per_worker, "--threads" if n_workers == 1 else
-                           f"{n_workers} workers x {per_worker} thread(s) =")
+    warn_if_oversubscribed(
+        PROG,
+        n_workers * per_worker,
+        "--threads" if n_workers == 1 else f"{n_workers} workers x {per_worker} thread(s) =",
+    )
     factory = TrackerFactory(str(model), runtime=runtime, self_test=not skip_self_test)
-    summary = run_sequences(dataset.sequences, factory, results_dir, workers=workers, threads=threads,
-                            progress=not quiet)
+    summary = run_sequences(
+        dataset.sequences, factory, results_dir, workers=workers, threads=threads, progress=not quiet
+    )
     fps = f", {summary.fps:.1f} fps by summed tracker time" if summary.fps else ""
-    click.echo(f"{results_dir}: ran {len(summary.ran)} sequences ({summary.frames} frames{fps}), skipped "
-               f"{len(summary.skipped)} already finished; wall time {summary.wall_seconds:.1f} s")
+    click.echo(
+        f"{results_dir}: ran {len(summary.ran)} sequences ({summary.frames} frames{fps}), skipped "
+        f"{len(summary.skipped)} already finished; wall time {summary.wall_seconds:.1f} s"
+    )
 
 
-@cli.command(help="Score result folders (one per tracker; the folder name is the tracker name): success AUC, "
-                  "precision at 20 px, normalised precision at 0.2, OP50, OP75, overall and per attribute, "
-                  "exactly as the chosen protocol's toolkit computes them. Prints a Markdown table.")
+@cli.command(
+    help="Score result folders (one per tracker; the folder name is the tracker name): success AUC, "
+    "precision at 20 px, normalised precision at 0.2, OP50, OP75, overall and per attribute, "
+    "exactly as the chosen protocol's toolkit computes them. Prints a Markdown table."
+)
 @click.argument("results", nargs=-1, required=True, type=click.Path(file_okay=False))
 @click.option("--dataset", "dataset_name", required=True, help=DATASET_HELP)
 @click.option("--root", required=True, type=click.Path(file_okay=False), help="dataset folder")
 @click.option("--sequences", default=None, help="comma-separated subset of sequence names")
-@click.option("--protocol", type=click.Choice(list(PROTOCOLS)), default=DEFAULT_PROTOCOL, show_default=True,
-              help="whose conventions: pytracking (HiT / OSTrack lineage), pysot (pysot-toolkit, most UAV123 and "
-                   "UAVTrack112 tables) or got10k (the got10k package's OTB / UAV123 experiments); "
-                   "see docs/evaluation.md")
-@click.option("--markdown", "markdown_path", default=None, type=click.Path(dir_okay=False),
-              help="also write the Markdown table here")
-@click.option("--json", "json_path", default=None, type=click.Path(dir_okay=False),
-              help="write all figures (overall, per attribute, per sequence, curves) as JSON")
-@click.option("--plots", "plots_dir", default=None, type=click.Path(file_okay=False),
-              help="write success / precision PNG plots (overall and per attribute) here")
+@click.option(
+    "--protocol",
+    type=click.Choice(list(PROTOCOLS)),
+    default=DEFAULT_PROTOCOL,
+    show_default=True,
+    help="whose conventions: pytracking (HiT / OSTrack lineage), pysot (pysot-toolkit, most UAV123 and "
+    "UAVTrack112 tables) or got10k (the got10k package's OTB / UAV123 experiments); "
+    "see docs/evaluation.md",
+)
+@click.option(
+    "--markdown",
+    "markdown_path",
+    default=None,
+    type=click.Path(dir_okay=False),
+    help="also write the Markdown table here",
+)
+@click.option(
+    "--json",
+    "json_path",
+    default=None,
+    type=click.Path(dir_okay=False),
+    help="write all figures (overall, per attribute, per sequence, curves) as JSON",
+)
+@click.option(
+    "--plots",
+    "plots_dir",
+    default=None,
+    type=click.Path(file_okay=False),
+    help="write success / precision PNG plots (overall and per attribute) here",
+)
 def score(results, dataset_name, root, sequences, protocol, markdown_path, json_path, plots_dir):
     try:
         inputs = [*results, root, *result_files(results)]

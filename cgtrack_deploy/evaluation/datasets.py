@@ -4,6 +4,7 @@
 Only annotations are read here; frame files are listed when a sequence's ``frames`` are first asked for, so
 scoring never touches image folders.
 """
+
 from __future__ import annotations
 
 import json
@@ -11,7 +12,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence as Seq, Tuple
+from typing import Dict, List, Optional, Tuple
+from typing import Sequence as Seq
 
 import numpy as np
 
@@ -20,9 +22,18 @@ from ..errors import DatasetError
 from ..sequence import FrameFiles, Sequence
 
 ATTRIBUTE_NAMES = {
-    "SV": "Scale Variation", "ARC": "Aspect Ratio Change", "LR": "Low Resolution", "FM": "Fast Motion",
-    "FOC": "Full Occlusion", "POC": "Partial Occlusion", "OV": "Out-of-View", "BC": "Background Clutter",
-    "IV": "Illumination Variation", "VC": "Viewpoint Change", "CM": "Camera Motion", "SOB": "Similar Object",
+    "SV": "Scale Variation",
+    "ARC": "Aspect Ratio Change",
+    "LR": "Low Resolution",
+    "FM": "Fast Motion",
+    "FOC": "Full Occlusion",
+    "POC": "Partial Occlusion",
+    "OV": "Out-of-View",
+    "BC": "Background Clutter",
+    "IV": "Illumination Variation",
+    "VC": "Viewpoint Change",
+    "CM": "Camera Motion",
+    "SOB": "Similar Object",
     "LI": "Low Illumination",
 }
 # Order of the flags in anno/UAV123/att/<seq>.txt.
@@ -36,9 +47,17 @@ OTB_FIRST_FRAME = {"BlurCar1": 247, "BlurCar3": 3, "BlurCar4": 18, "David": 300}
 OTB_SKIP_LEADING = {"Tiger1": 5}  # the first 5 annotated frames are not used for evaluation
 
 DATASET_ALIASES = {
-    "uav123": "uav123", "uav123_10fps": "uav123_10fps", "uav123@10fps": "uav123_10fps", "uav10": "uav123_10fps",
-    "uav123-10fps": "uav123_10fps", "uavtrack112": "uavtrack112", "v4rflight112": "uavtrack112",
-    "otb100": "otb100", "otb": "otb100", "otb2015": "otb100", "lasot": "lasot",
+    "uav123": "uav123",
+    "uav123_10fps": "uav123_10fps",
+    "uav123@10fps": "uav123_10fps",
+    "uav10": "uav123_10fps",
+    "uav123-10fps": "uav123_10fps",
+    "uavtrack112": "uavtrack112",
+    "v4rflight112": "uavtrack112",
+    "otb100": "otb100",
+    "otb": "otb100",
+    "otb2015": "otb100",
+    "lasot": "lasot",
 }
 
 
@@ -75,6 +94,7 @@ class Dataset:
 
 # ----------------------------------------------------------------------------------------------------------------
 
+
 def _select(names: Seq[str], wanted: Optional[Seq[str]], dataset: str) -> List[str]:
     if not wanted:
         return list(names)
@@ -82,8 +102,10 @@ def _select(names: Seq[str], wanted: Optional[Seq[str]], dataset: str) -> List[s
     unknown = [w for w in wanted if w not in known]
     if unknown:
         example = ", ".join(sorted(known)[:5])
-        raise DatasetError(f"{dataset}: unknown sequence(s) {', '.join(map(repr, unknown))} "
-                           f"(the dataset has {len(known)} sequences, e.g. {example})")
+        raise DatasetError(
+            f"{dataset}: unknown sequence(s) {', '.join(map(repr, unknown))} "
+            f"(the dataset has {len(known)} sequences, e.g. {example})"
+        )
     return list(wanted)
 
 
@@ -120,8 +142,10 @@ def _require_all(names: List[str], has_annotation, where: Path, wanted) -> None:
     """A whole-benchmark request on a partial copy fails once, saying how much is missing."""
     missing = [n for n in names if not has_annotation(n)]
     if missing and not wanted and len(missing) > 1:
-        raise DatasetError(f"{len(missing)} of {len(names)} sequences have no annotation in {where} (first: "
-                           f"{missing[0]!r}); evaluate the ones present with --sequences")
+        raise DatasetError(
+            f"{len(missing)} of {len(names)} sequences have no annotation in {where} (first: "
+            f"{missing[0]!r}); evaluate the ones present with --sequences"
+        )
 
 
 def _uav123_official(base: Path, sub: str, fps10: bool, wanted) -> List[Sequence]:
@@ -137,14 +161,24 @@ def _uav123_official(base: Path, sub: str, fps10: bool, wanted) -> List[Sequence
         anno = anno_dir / f"{name}.txt"
         gt = read_boxes(anno)
         _check_rows(gt, end - start + 1, anno, name)
-        sequences.append(Sequence(name, gt, attributes=_attributes(att_dir, UAV123_ATTRIBUTES, name),
-                                  files=FrameFiles(base / "data_seq" / sub / entry["folder"], first=start)))
+        sequences.append(
+            Sequence(
+                name,
+                gt,
+                attributes=_attributes(att_dir, UAV123_ATTRIBUTES, name),
+                files=FrameFiles(base / "data_seq" / sub / entry["folder"], first=start),
+            )
+        )
     return sequences
 
 
 def _per_sequence_annotations(base: Path, name: str) -> List[Path]:
-    return [base / "anno" / f"{name}.txt", base / name / "groundtruth_rect.txt", base / name / "groundtruth.txt",
-            base / f"{name}.txt"]
+    return [
+        base / "anno" / f"{name}.txt",
+        base / name / "groundtruth_rect.txt",
+        base / name / "groundtruth.txt",
+        base / f"{name}.txt",
+    ]
 
 
 def _uav123_per_sequence(base: Path, wanted) -> List[Sequence]:
@@ -158,13 +192,20 @@ def _uav123_per_sequence(base: Path, wanted) -> List[Sequence]:
         anno_candidates = _per_sequence_annotations(base, name)
         anno = _first_existing(anno_candidates)
         if anno is None:
-            raise DatasetError(f"sequence {name!r}: no annotation file in {base} (looked for "
-                               f"{', '.join(str(p.relative_to(base)) for p in anno_candidates)})")
+            raise DatasetError(
+                f"sequence {name!r}: no annotation file in {base} (looked for "
+                f"{', '.join(str(p.relative_to(base)) for p in anno_candidates)})"
+            )
         if frames is None:
             raise DatasetError(f"sequence {name!r}: no frame folder {base / 'data_seq' / name} or {base / name}")
-        sequences.append(Sequence(name, read_boxes(anno),
-                                  attributes=_attributes(att_dir, UAV123_ATTRIBUTES, name),
-                                  files=FrameFiles(frames)))
+        sequences.append(
+            Sequence(
+                name,
+                read_boxes(anno),
+                attributes=_attributes(att_dir, UAV123_ATTRIBUTES, name),
+                files=FrameFiles(frames),
+            )
+        )
     return sequences
 
 
@@ -197,9 +238,14 @@ def _uavtrack112(root: Path, wanted) -> Dataset:
     sequences = []
     for name in _select(names, wanted, "uavtrack112"):
         anno = anno_dir / f"{name}.txt"
-        sequences.append(Sequence(name, read_boxes(anno),
-                                  attributes=_attributes(att_dir, UAVTRACK112_ATTRIBUTES, name),
-                                  files=FrameFiles(base / "data_seq" / name)))
+        sequences.append(
+            Sequence(
+                name,
+                read_boxes(anno),
+                attributes=_attributes(att_dir, UAVTRACK112_ATTRIBUTES, name),
+                files=FrameFiles(base / "data_seq" / name),
+            )
+        )
     return Dataset("uavtrack112", base, sequences, UAVTRACK112_ATTRIBUTES)
 
 
@@ -235,16 +281,22 @@ def lasot_sequence(folder: Path, name: Optional[str] = None) -> Sequence:
     say whether that happens at all."""
     folder = Path(folder)
     gt = read_boxes(folder / "groundtruth.txt")
-    flags = [read_labels(folder / name, count=len(gt), allowed=(0, 1), what="one per groundtruth.txt row") == 1
-             for name in LASOT_ABSENCE_FILES]
+    flags = [
+        read_labels(folder / name, count=len(gt), allowed=(0, 1), what="one per groundtruth.txt row") == 1
+        for name in LASOT_ABSENCE_FILES
+    ]
     attributes = {"FOC": bool(flags[0].any()), "OV": bool(flags[1].any())}
-    return Sequence(name or folder.name, gt, absent=flags[0] | flags[1], attributes=attributes,
-                    files=FrameFiles(folder / "img"))
+    return Sequence(
+        name or folder.name, gt, absent=flags[0] | flags[1], attributes=attributes, files=FrameFiles(folder / "img")
+    )
 
 
 def _lasot(root: Path, wanted) -> Dataset:
-    base = _base(root, ["LaSOTBenchmark", "LaSOT", "LaSOTTesting"],
-                 lambda c: any(c.glob("*/groundtruth.txt")) or any(c.glob("*/*/groundtruth.txt")))
+    base = _base(
+        root,
+        ["LaSOTBenchmark", "LaSOT", "LaSOTTesting"],
+        lambda c: any(c.glob("*/groundtruth.txt")) or any(c.glob("*/*/groundtruth.txt")),
+    )
     folders = {p.parent.name: p.parent for p in base.glob("*/groundtruth.txt")}
     folders.update({p.parent.name: p.parent for p in base.glob("*/*/groundtruth.txt")})
     if not folders:
@@ -255,8 +307,7 @@ def _lasot(root: Path, wanted) -> Dataset:
         listed = [line.strip() for line in split.read_text().splitlines() if line.strip()]
         missing = [n for n in listed if n not in folders]
         if missing:
-            raise DatasetError(f"lasot: {split} lists {len(missing)} sequences without a folder, e.g. "
-                               f"{missing[0]!r}")
+            raise DatasetError(f"lasot: {split} lists {len(missing)} sequences without a folder, e.g. {missing[0]!r}")
         names = listed
     sequences = [lasot_sequence(folders[name]) for name in _select(names, wanted, "lasot")]
     return Dataset("lasot", base, sequences, ("FOC", "OV"))

@@ -5,10 +5,12 @@ Boxes are N x 4 x, y, w, h arrays. A protocol (protocols.py) turns boxes into pe
 turns those into per-sequence success, precision and normalised-precision curves and averages sequences with
 equal weight. AUC is the mean of the 21 points of the averaged success curve.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence as Seq
+from typing import List, Optional, TypedDict
+from typing import Sequence as Seq
 
 import numpy as np
 
@@ -79,12 +81,19 @@ class FrameMeasures:
     counted: np.ndarray
 
 
-def _rates(values: np.ndarray, thresholds: np.ndarray, success: bool, counted: np.ndarray,
-           starts: np.ndarray) -> np.ndarray:
+def _rates(
+    values: np.ndarray, thresholds: np.ndarray, success: bool, counted: np.ndarray, starts: np.ndarray
+) -> np.ndarray:
     """Per sequence (runs of rows beginning at ``starts``) and threshold: counted frames that pass / counted."""
     passed = values[:, None] > thresholds[None, :] if success else values[:, None] <= thresholds[None, :]
     hits = np.add.reduceat((passed & counted[:, None]).astype(np.int32), starts, axis=0)
     return hits / np.add.reduceat(counted.astype(np.int64), starts)[:, None]
+
+
+class MeanCurves(TypedDict):
+    success: np.ndarray
+    precision: np.ndarray
+    norm_precision: Optional[np.ndarray]
 
 
 @dataclass
@@ -98,10 +107,14 @@ class Curves:
     counted_frames: np.ndarray  # S: frames in each sequence's denominator
     protocol: str
 
-    def mean_curves(self, select: Optional[Seq[str]] = None) -> Dict[str, Optional[np.ndarray]]:
+    def mean_curves(self, select: Optional[Seq[str]] = None) -> MeanCurves:
         rows = self._rows(select)
-        return {key: None if getattr(self, key) is None else getattr(self, key)[rows].mean(axis=0)
-                for key in ("success", "precision", "norm_precision")}
+        norm = None if self.norm_precision is None else self.norm_precision[rows].mean(axis=0)
+        return {
+            "success": self.success[rows].mean(axis=0),
+            "precision": self.precision[rows].mean(axis=0),
+            "norm_precision": norm,
+        }
 
     def summary(self, select: Optional[Seq[str]] = None) -> dict:
         """AUC, P@20, normalised P@0.2 (None where undefined), OP50, OP75 (fractions) over the selected
@@ -109,10 +122,15 @@ class Curves:
         rows = self._rows(select)
         curves = self.mean_curves(select)
         norm = curves["norm_precision"]
-        return {"auc": auc(curves["success"]), "p20": float(curves["precision"][P20_INDEX]),
-                "np20": None if norm is None else float(norm[NP20_INDEX]),
-                "op50": float(curves["success"][OP50_INDEX]), "op75": float(curves["success"][OP75_INDEX]),
-                "sequences": int(rows.sum()), "frames": int(self.counted_frames[rows].sum())}
+        return {
+            "auc": auc(curves["success"]),
+            "p20": float(curves["precision"][P20_INDEX]),
+            "np20": None if norm is None else float(norm[NP20_INDEX]),
+            "op50": float(curves["success"][OP50_INDEX]),
+            "op75": float(curves["success"][OP75_INDEX]),
+            "sequences": int(rows.sum()),
+            "frames": int(self.counted_frames[rows].sum()),
+        }
 
     def _rows(self, select) -> np.ndarray:
         if select is None:
@@ -124,8 +142,8 @@ class Curves:
 def sequence_curves(names: Seq[str], lengths: Seq[int], measures: FrameMeasures, protocol: str) -> Curves:
     """Curves of every sequence from the measures of all frames (sequences concatenated in ``names`` order).
     Every sequence needs at least one counted frame."""
-    lengths = np.asarray(lengths, dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    sizes = np.asarray(lengths, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     counted = np.asarray(measures.counted, dtype=bool)
     norm = measures.norm_error
     return Curves(

@@ -11,6 +11,7 @@ every success threshold, a centre error of -1 passes every precision threshold, 
 follows each toolkit's order of operations, so that values on a threshold compare as they do there.
 All arrays hold the frames of every sequence, concatenated; ``first`` marks each sequence's first frame.
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -76,7 +77,8 @@ class Protocol(ABC):
     rejects_bad_results = False  # NaN / infinite / negative-size result boxes: an error (else scored as they are)
 
     def check_dataset(self, dataset: Dataset) -> None:
-        """Refuse a dataset the toolkit cannot score."""
+        """Refuse a dataset the toolkit cannot score; every dataset is accepted unless a protocol says otherwise."""
+        return None
 
     def check_results(self, pred: np.ndarray, path: Path) -> ResultIssues:
         """Count the result rows that describe no box, or refuse them with the file and line of the first."""
@@ -85,9 +87,11 @@ class Protocol(ABC):
             rows = np.flatnonzero(non_finite | negative)
             row = pred[rows[0]]
             more = f"; {len(rows)} such lines in the file" if len(rows) > 1 else ""
-            raise DatasetError(f"results file {path} line {rows[0] + 1}: {describe_row(row)} "
-                               f"({','.join(f'{v:g}' for v in row)}); the {self.name} protocol refuses boxes with "
-                               f"NaN, infinite or negative sizes, as {self.name} does{more}")
+            raise DatasetError(
+                f"results file {path} line {rows[0] + 1}: {describe_row(row)} "
+                f"({','.join(f'{v:g}' for v in row)}); the {self.name} protocol refuses boxes with "
+                f"NaN, infinite or negative sizes, as {self.name} does{more}"
+            )
         return ResultIssues(int(non_finite.sum()), int(negative.sum()))
 
     @abstractmethod
@@ -98,11 +102,13 @@ class Protocol(ABC):
 class Pytracking(Protocol):
     name = "pytracking"
     reference = "visionml/pytracking, pytracking/analysis/extract_results.py (calc_seq_err_robust)"
-    rules = ("frame 1 := ground truth; an empty result box (w or h = 0) after frame 1 takes the previous result "
-             "unless the ground truth row is NaN; ground truth counts iff x, y, w, h > 0 (and, on LaSOT, the "
-             "target is present); other frames fail success and normalised precision counts them as hits, "
-             "precision as hits on UAV123 and UAV123@10fps and as misses elsewhere; LaSOT absent frames are "
-             "misses in every measure; denominator = all frames")
+    rules = (
+        "frame 1 := ground truth; an empty result box (w or h = 0) after frame 1 takes the previous result "
+        "unless the ground truth row is NaN; ground truth counts iff x, y, w, h > 0 (and, on LaSOT, the "
+        "target is present); other frames fail success and normalised precision counts them as hits, "
+        "precision as hits on UAV123 and UAV123@10fps and as misses elsewhere; LaSOT absent frames are "
+        "misses in every measure; denominator = all frames"
+    )
     rejects_bad_results = True
     # pytracking's rules for its 'uav' dataset (UAV123). UAV123@10fps shares its annotations, NaN rows included;
     # UAVTrack112 loaders of the HiT / OSTrack lineage register it under its own name, so other-dataset rules.
@@ -114,8 +120,10 @@ class Pytracking(Protocol):
         for seq in dataset.sequences:
             nan_rows = np.flatnonzero(np.isnan(seq.gt).any(axis=1))
             if len(nan_rows):
-                raise DatasetError(f"sequence {seq.name!r} frame {nan_rows[0] + 1}: the ground truth is NaN; "
-                                   f"pytracking refuses NaN ground truth outside UAV123 and UAV123@10fps")
+                raise DatasetError(
+                    f"sequence {seq.name!r} frame {nan_rows[0] + 1}: the ground truth is NaN; "
+                    f"pytracking refuses NaN ground truth outside UAV123 and UAV123@10fps"
+                )
 
     def measures(self, frames: Frames) -> FrameMeasures:
         gt, pred = frames.gt, frames.pred.copy()
@@ -147,10 +155,12 @@ class Pytracking(Protocol):
 class Pysot(Protocol):
     name = "pysot"
     reference = "StrangerZhang/pysot-toolkit, pysot/utils/statistics.py and pysot/evaluation/ope_benchmark.py"
-    rules = ("result boxes as written, frame 1 included, nothing repaired; success counts a frame only if its "
-             "ground truth has x, y, w, h > 0 (others fail), precision only if the ground-truth centre is > 0 "
-             "(others are hits), normalised precision divides each centre by the ground-truth size before the "
-             "difference; LaSOT absent frames are misses in every measure; denominator = all frames")
+    rules = (
+        "result boxes as written, frame 1 included, nothing repaired; success counts a frame only if its "
+        "ground truth has x, y, w, h > 0 (others fail), precision only if the ground-truth centre is > 0 "
+        "(others are hits), normalised precision divides each centre by the ground-truth size before the "
+        "difference; LaSOT absent frames are misses in every measure; denominator = all frames"
+    )
 
     def measures(self, frames: Frames) -> FrameMeasures:
         gt, pred, present = frames.gt, frames.pred, ~frames.absent
@@ -174,20 +184,25 @@ class Pysot(Protocol):
 class Got10k(Protocol):
     name = "got10k"
     reference = "got10k 0.1.3 (PyPI), got10k/experiments/otb.py, uav123.py and got10k/utils/metrics.py"
-    rules = ("frame 1 := ground truth, nothing else repaired; on the UAV sets frames whose ground truth has a "
-             "NaN are dropped (its UAV123 experiment), on OTB none (its OTB experiment); every other frame counts, "
-             "zero-size boxes included (they fail success); IoU = I / (U + machine epsilon); no normalised "
-             "precision (the toolkit defines none for these sets); denominator = frames kept")
+    rules = (
+        "frame 1 := ground truth, nothing else repaired; on the UAV sets frames whose ground truth has a "
+        "NaN are dropped (its UAV123 experiment), on OTB none (its OTB experiment); every other frame counts, "
+        "zero-size boxes included (they fail success); IoU = I / (U + machine epsilon); no normalised "
+        "precision (the toolkit defines none for these sets); denominator = frames kept"
+    )
     NAN_ROWS_DROPPED = ("uav123", "uav123_10fps", "uavtrack112")  # scored as ExperimentUAV123 does
 
     def check_dataset(self, dataset: Dataset) -> None:
         if dataset.name == "lasot":
-            raise DatasetError("the got10k package 0.1.3 has no LaSOT experiment; score LaSOT with --protocol "
-                               "pytracking or pysot")
+            raise DatasetError(
+                "the got10k package 0.1.3 has no LaSOT experiment; score LaSOT with --protocol pytracking or pysot"
+            )
         for seq in dataset.sequences:
             if dataset.name in self.NAN_ROWS_DROPPED and np.isnan(seq.gt).any(axis=1).all():
-                raise DatasetError(f"sequence {seq.name!r}: every ground-truth row has a NaN, so the got10k "
-                                   f"protocol keeps no frame of it")
+                raise DatasetError(
+                    f"sequence {seq.name!r}: every ground-truth row has a NaN, so the got10k "
+                    f"protocol keeps no frame of it"
+                )
 
     def measures(self, frames: Frames) -> FrameMeasures:
         gt, pred = frames.gt, frames.pred.copy()

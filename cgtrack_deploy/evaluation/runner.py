@@ -10,6 +10,7 @@ spawned worker processes, each building its own tracker with threads // workers 
 factory must be picklable, e.g. TrackerFactory). Ctrl-C or SIGTERM stops the workers at once; each removes the
 temporary file it may be writing, and the finished sequences' files stay for a rerun to resume from.
 """
+
 from __future__ import annotations
 
 import multiprocessing
@@ -21,7 +22,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, List, Optional, Sequence as Seq, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
+from typing import Sequence as Seq
 
 import numpy as np
 
@@ -49,8 +51,8 @@ class TrackerFactory:
     def __call__(self, threads: int):
         from ..tracker import Tracker
 
-        return Tracker.from_file(self.model, runtime=self.runtime, threads=threads, self_test=self.self_test,
-                                 **dict(self.options))
+        options: Dict[str, Any] = dict(self.options)
+        return Tracker.from_file(self.model, runtime=self.runtime, threads=threads, self_test=self.self_test, **options)
 
 
 @dataclass(frozen=True)
@@ -128,13 +130,16 @@ def track_sequence(tracker, task: Task, on_frames: Optional[Callable[[int], None
 def _task(sequence: Sequence, results_dir) -> Task:
     init = sequence.gt[0]
     if not (np.isfinite(init).all() and init[2] > 0 and init[3] > 0):
-        raise DatasetError(f"sequence {sequence.name!r}: the first frame's ground truth {init.tolist()} is not a "
-                           "valid box to initialise on")
-    return Task(sequence.name, tuple(sequence.frames), tuple(float(v) for v in init), str(results_dir))
+        raise DatasetError(
+            f"sequence {sequence.name!r}: the first frame's ground truth {init.tolist()} is not a "
+            "valid box to initialise on"
+        )
+    x, y, w, h = (float(v) for v in init)
+    return Task(sequence.name, tuple(sequence.frames), (x, y, w, h), str(results_dir))
 
 
 # --- worker processes -----------------------------------------------------------------------------------------
-_WORKER = {}
+_WORKER: Dict[str, Any] = {}
 
 
 def _worker_init(factory, threads: int, progress_queue) -> None:
@@ -172,8 +177,14 @@ def _progress_bars(enabled: bool, n_sequences: int, n_frames: int):
     return sequences, frames
 
 
-def run_sequences(sequences: Seq[Sequence], factory, results_dir, workers: int = 1, threads: Optional[int] = None,
-                  progress: bool = True) -> RunSummary:
+def run_sequences(
+    sequences: Seq[Sequence],
+    factory,
+    results_dir,
+    workers: int = 1,
+    threads: Optional[int] = None,
+    progress: bool = True,
+) -> RunSummary:
     """Track every unfinished sequence; returns what ran and what was skipped as already finished.
 
     threads: onnxruntime intra-op threads in total (default: the usable CPUs), divided between the workers.
@@ -239,8 +250,9 @@ def _run_parallel(tasks: List[Task], factory, workers: int, threads: int, seq_ba
         except queue_module.Empty:
             pass
 
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init,
-                             initargs=(factory, threads, progress_queue)) as executor:
+    with ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_worker_init, initargs=(factory, threads, progress_queue)
+    ) as executor:
         names = {executor.submit(_worker_run, task): task.name for task in tasks}
         waiting = set(names)
         try:

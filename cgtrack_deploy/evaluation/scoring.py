@@ -4,11 +4,13 @@ A result folder holds ``<sequence>.txt`` with one x,y,w,h row per frame (line 1 
 name is the folder's name. Result boxes go to the protocol as written: the protocol does whatever repair its
 toolkit does (protocols.py).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence as Seq
+from typing import Dict, List, Optional
+from typing import Sequence as Seq
 
 import numpy as np
 
@@ -31,8 +33,9 @@ def load_results(folder: Path, dataset: Dataset, protocol: Protocol):
             raise DatasetError(f"results folder {folder} has no {path.name} for sequence {seq.name!r}")
         pred = read_boxes(path)
         if len(pred) != len(seq):
-            raise DatasetError(f"results file {path} has {len(pred)} lines, sequence {seq.name!r} has "
-                               f"{len(seq)} frames")
+            raise DatasetError(
+                f"results file {path} has {len(pred)} lines, sequence {seq.name!r} has {len(seq)} frames"
+            )
         issues = issues + protocol.check_results(pred, path)
         preds.append(pred)
     return np.concatenate(preds), issues
@@ -77,8 +80,9 @@ def score_folders(folders: Seq[Path], dataset: Dataset, protocol_name: str) -> L
     for folder, name in zip(folders, tracker_names(folders)):
         pred, issues = load_results(folder, dataset, protocol)
         measures = protocol.measures(Frames(gt, pred, absent, first, dataset.name))
-        scores.append(TrackerScore(name, Path(folder), sequence_curves(names, lengths, measures, protocol.name),
-                                   issues))
+        scores.append(
+            TrackerScore(name, Path(folder), sequence_curves(names, lengths, measures, protocol.name), issues)
+        )
     return scores
 
 

@@ -18,8 +18,10 @@ from .ort_network import read_onnx_contract
 
 try:
     import openvino as ov
-except ImportError:  # the registry turns this into "install cgtrack-deploy[openvino]"
-    raise RuntimeUnavailableError("the openvino runtime is not installed: pip install 'cgtrack-deploy[openvino]'")
+except ImportError as e:  # the registry turns this into "install cgtrack-deploy[openvino]"
+    raise RuntimeUnavailableError(
+        "the openvino runtime is not installed: pip install 'cgtrack-deploy[openvino]'"
+    ) from e
 
 PRECISION_HINTS = {"fp32": "f32"}  # other precisions: OpenVINO's own choice for the graph it is given
 
@@ -31,8 +33,11 @@ class OpenVinoNetwork:
         self.source = check_model_file(path)
         self.contract = read_onnx_contract(self.source)
         self.threads = check_threads(threads)
-        self.config: Dict[str, Any] = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_NUM_THREADS": threads,
-                                       "NUM_STREAMS": 1}
+        self.config: Dict[str, Any] = {
+            "PERFORMANCE_HINT": "LATENCY",
+            "INFERENCE_NUM_THREADS": threads,
+            "NUM_STREAMS": 1,
+        }
         hint = PRECISION_HINTS.get(self.contract.precision)
         if hint:
             self.config["INFERENCE_PRECISION_HINT"] = hint
@@ -55,10 +60,15 @@ class OpenVinoNetwork:
         return self.contract.outputs_by_role(np.array(results[port], copy=True) for port in self._outputs)
 
     def describe(self) -> Dict[str, Any]:
-        return {"runtime": self.runtime, "version": ov.__version__, "file": self.source, "threads": self.threads,
-                "precision": self.contract.precision,
-                "precision_hint": self.config.get("INFERENCE_PRECISION_HINT", "OpenVINO default"),
-                "config": {k: str(v) for k, v in self.config.items()}}
+        return {
+            "runtime": self.runtime,
+            "version": ov.__version__,
+            "file": self.source,
+            "threads": self.threads,
+            "precision": self.contract.precision,
+            "precision_hint": self.config.get("INFERENCE_PRECISION_HINT", "OpenVINO default"),
+            "config": {k: str(v) for k, v in self.config.items()},
+        }
 
     def __repr__(self) -> str:
         return f"OpenVinoNetwork({self.source!r}, threads={self.threads})"

@@ -21,15 +21,19 @@ PROVIDERS = ["CPUExecutionProvider"]
 # between the ops of a call, so no op pays a thread wake-up; force_spinning_stop ends the spin the moment the
 # call returns, so nothing is burnt between frames. Without it they block as soon as they run out of work.
 SPINNING_ENTRIES = {
-    True: {"session.intra_op.allow_spinning": "1", "session.inter_op.allow_spinning": "1",
-           "session.force_spinning_stop": "1"},
+    True: {
+        "session.intra_op.allow_spinning": "1",
+        "session.inter_op.allow_spinning": "1",
+        "session.force_spinning_stop": "1",
+    },
     False: {"session.intra_op.allow_spinning": "0", "session.inter_op.allow_spinning": "0"},
 }
 DEFAULT_SPINNING = True
 
 
-def session_options(threads: int = 2, spinning: bool = DEFAULT_SPINNING, profile_prefix: Optional[str] = None
-                    ) -> ort.SessionOptions:
+def session_options(
+    threads: int = 2, spinning: bool = DEFAULT_SPINNING, profile_prefix: Optional[str] = None
+) -> ort.SessionOptions:
     """CPU session options: explicit intra-op threads (not pinned to cores), one inter-op thread, sequential
     execution, all graph optimisations, and the waiting policy SPINNING_ENTRIES[spinning].
 
@@ -69,8 +73,9 @@ def read_onnx_contract(path) -> ModelContract:
     if contract.format != "onnx":
         raise MetadataError(f"{path}: metadata cgtrack.format={contract.format!r}, but this is an ONNX file")
     if contract.opset != header.opsets[""]:
-        raise MetadataError(f"{path}: metadata cgtrack.opset={contract.opset!r}, but the graph is opset "
-                            f"{header.opsets['']}")
+        raise MetadataError(
+            f"{path}: metadata cgtrack.opset={contract.opset!r}, but the graph is opset {header.opsets['']}"
+        )
     return contract
 
 
@@ -81,8 +86,10 @@ def check_session_io(session: ort.InferenceSession, contract: ModelContract, sou
     contract.check_graph(graph_inputs, graph_outputs, source=source)
     for value in list(session.get_inputs()) + list(session.get_outputs()):
         if value.type != "tensor(float)":
-            raise MetadataError(f"{source}: graph tensor {value.name!r} has type {value.type}, expected tensor(float)"
-                                f" (a reduced-precision file keeps float32 inputs and outputs)")
+            raise MetadataError(
+                f"{source}: graph tensor {value.name!r} has type {value.type}, expected tensor(float)"
+                f" (a reduced-precision file keeps float32 inputs and outputs)"
+            )
 
 
 class OrtNetwork:
@@ -104,8 +111,15 @@ class OrtNetwork:
         return self.contract.outputs_by_role(outputs)
 
     def describe(self) -> Dict[str, Any]:
-        return {"runtime": self.runtime, "version": ort.__version__, "file": self.source, "threads": self.threads,
-                "spinning": self.spinning, "precision": self.contract.precision, "providers": PROVIDERS}
+        return {
+            "runtime": self.runtime,
+            "version": ort.__version__,
+            "file": self.source,
+            "threads": self.threads,
+            "spinning": self.spinning,
+            "precision": self.contract.precision,
+            "providers": PROVIDERS,
+        }
 
     def __repr__(self) -> str:
         return f"OrtNetwork({self.source!r}, threads={self.threads}, spinning={self.spinning})"

@@ -32,25 +32,38 @@ class Runtime:
         except RuntimeUnavailableError:
             raise
         except ImportError as e:
-            raise RuntimeUnavailableError(f"runtime {self.name!r} is not available here ({e}); install "
-                                          f"{self.install}") from None
+            raise RuntimeUnavailableError(
+                f"runtime {self.name!r} is not available here ({e}); install {self.install}"
+            ) from None
 
 
-RUNTIMES: Dict[str, Runtime] = {r.name: r for r in (
-    Runtime("onnxruntime", "cgtrack_deploy.runtimes.ort_network:OrtNetwork", ("onnx",), "cgtrack-deploy"),
-    Runtime("openvino", "cgtrack_deploy.runtimes.openvino_network:OpenVinoNetwork", ("onnx",),
-            "'cgtrack-deploy[openvino]'"),
-    Runtime("torchscript", "cgtrack_deploy.export.torch_network:TorchScriptNetwork", ("torchscript",),
-            "'cgtrack-deploy[export]'"),
-    Runtime("pytorch", "cgtrack_deploy.export.torch_network:PyTorchNetwork", ("checkpoint",),
-            "'cgtrack-deploy[export]'"),
-)}
+RUNTIMES: Dict[str, Runtime] = {
+    r.name: r
+    for r in (
+        Runtime("onnxruntime", "cgtrack_deploy.runtimes.ort_network:OrtNetwork", ("onnx",), "cgtrack-deploy"),
+        Runtime(
+            "openvino",
+            "cgtrack_deploy.runtimes.openvino_network:OpenVinoNetwork",
+            ("onnx",),
+            "'cgtrack-deploy[openvino]'",
+        ),
+        Runtime(
+            "torchscript",
+            "cgtrack_deploy.export.torch_network:TorchScriptNetwork",
+            ("torchscript",),
+            "'cgtrack-deploy[export]'",
+        ),
+        Runtime(
+            "pytorch", "cgtrack_deploy.export.torch_network:PyTorchNetwork", ("checkpoint",), "'cgtrack-deploy[export]'"
+        ),
+    )
+}
 DEFAULT_RUNTIME = {"onnx": "onnxruntime", "torchscript": "torchscript", "checkpoint": "pytorch"}
 CHECKPOINT_SUFFIXES = (".pth", ".pt", ".safetensors", ".bin", ".tar")
 
 
 def file_kind(path) -> str:
-    """"onnx", "torchscript" (a TorchScript archive) or "checkpoint" (weights for the PyTorch reference)."""
+    """ "onnx", "torchscript" (a TorchScript archive) or "checkpoint" (weights for the PyTorch reference)."""
     path = check_model_file(path)
     suffix = os.path.splitext(path)[1].lower()
     if suffix == ".onnx":
@@ -63,8 +76,10 @@ def file_kind(path) -> str:
         return "checkpoint"
     if suffix in CHECKPOINT_SUFFIXES:
         return "checkpoint"
-    raise ModelFileError(f"{path}: not a model file this toolkit reads (.onnx, a TorchScript archive, or a "
-                         f"checkpoint {'/'.join(CHECKPOINT_SUFFIXES)})")
+    raise ModelFileError(
+        f"{path}: not a model file this toolkit reads (.onnx, a TorchScript archive, or a "
+        f"checkpoint {'/'.join(CHECKPOINT_SUFFIXES)})"
+    )
 
 
 def get_runtime(name: str) -> Runtime:
@@ -82,8 +97,9 @@ def open_network(path, runtime: Optional[str] = None, threads: int = 2, **option
     kind = file_kind(path)
     spec = get_runtime(runtime or DEFAULT_RUNTIME[kind])
     if kind not in spec.reads:
-        raise RuntimeUnavailableError(f"{os.fspath(path)}: runtime {spec.name!r} reads {', '.join(spec.reads)} "
-                                      f"files, this is a {kind} file")
+        raise RuntimeUnavailableError(
+            f"{os.fspath(path)}: runtime {spec.name!r} reads {', '.join(spec.reads)} files, this is a {kind} file"
+        )
     cls = spec.network_class()
     try:
         inspect.signature(cls).bind(path, threads=threads, **options)

@@ -4,6 +4,7 @@ A folder of such modules at the front of PYTHONPATH makes `import torch` (and th
 interpreter as on a device where the package is not installed: with ModuleNotFoundError, which is also what
 `pytest.importorskip` turns into a skip.
 """
+
 from __future__ import annotations
 
 import os
@@ -20,8 +21,9 @@ BLOCKED = EXPORT_SIDE + ("matplotlib",)
 def write_blockers(folder: Path, names=BLOCKED) -> Path:
     """Fill `folder` with one stand-in module per name; returns the folder."""
     for name in names:
-        (folder / f"{name}.py").write_text(f"raise ModuleNotFoundError('{name} is blocked in this test (no-torch "
-                                           f"device)', name={name!r})\n")
+        (folder / f"{name}.py").write_text(
+            f"raise ModuleNotFoundError('{name} is blocked in this test (no-torch device)', name={name!r})\n"
+        )
     return folder
 
 
@@ -29,5 +31,6 @@ def run_blocked(folder: Path, args, timeout: float = 300, **kwargs) -> subproces
     """`python args...` with `folder` first on PYTHONPATH; output captured as text."""
     env = dict(kwargs.pop("env", os.environ))
     env["PYTHONPATH"] = os.pathsep.join([str(folder)] + [p for p in [env.get("PYTHONPATH")] if p])
-    return subprocess.run([sys.executable] + list(args), env=env, capture_output=True, text=True, timeout=timeout,
-                          **kwargs)
+    return subprocess.run(
+        [sys.executable] + list(args), env=env, capture_output=True, text=True, timeout=timeout, **kwargs
+    )

@@ -3,6 +3,7 @@
 Frames are empty files unless ``images`` is given (a list of BGR frames, reused cyclically), so that readers are
 tested without decoding anything and the runner tests get real frames.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -143,8 +144,17 @@ def _toy_results(rng: np.random.Generator, gt: np.ndarray, absent: np.ndarray, f
 
 def _write_results(root: Path, name: str, results: dict) -> None:
     for tracker, boxes in results.items():
-        lines = [",".join("nan" if np.isnan(v) else "inf" if np.isinf(v) else
-                          (f"{int(v)}" if tracker == "integer" else f"{v:.3f}") for v in row) for row in boxes]
+        lines = [
+            ",".join(
+                "nan"
+                if np.isnan(v)
+                else "inf"
+                if np.isinf(v)
+                else (f"{int(v)}" if tracker == "integer" else f"{v:.3f}")
+                for v in row
+            )
+            for row in boxes
+        ]
         path = root / "results" / tracker / f"{name}.txt"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text("\n".join(lines) + "\n")
@@ -171,8 +181,9 @@ def toy_benchmark(root: Path, dataset: str, seed: int = 0) -> dict:
             att.write_text(",".join(str(int(v)) for v in np.roll([1, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0], k)) + "\n")
             written[name] = (gt, np.zeros(len(gt), bool))
     elif dataset == "uavtrack112":
-        for k, (name, n, sep) in enumerate([("air conditioning box1", 41, ","), ("car1-n", 57, " "),
-                                            ("bike3", 48, ",")]):
+        for k, (name, n, sep) in enumerate(
+            [("air conditioning box1", 41, ","), ("car1-n", 57, " "), ("bike3", 48, ",")]
+        ):
             gt = _toy_gt(rng, n, False, 20 * k)
             gt[[n // 3, n // 2]] = 0  # occluded frames
             write_boxes(root / "anno" / f"{name}.txt", gt, sep=sep)
@@ -188,8 +199,8 @@ def toy_benchmark(root: Path, dataset: str, seed: int = 0) -> dict:
         for k, (name, n) in enumerate([("airplane-1", 64), ("bird-2", 50), ("cat-3", 58)]):
             gt = _toy_gt(rng, n, False, 20 * k)
             occluded, out = np.zeros(n, bool), np.zeros(n, bool)
-            occluded[10 + k:16 + k] = True
-            out[30:33 + k] = True
+            occluded[10 + k : 16 + k] = True
+            out[30 : 33 + k] = True
             gt[12 + k] = 0  # LaSOT writes 0,0,0,0 for some absent frames
             folder = root / name.split("-")[0] / name
             write_boxes(folder / "groundtruth.txt", gt)

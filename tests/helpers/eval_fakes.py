@@ -4,6 +4,7 @@ It reads the frame it is given, so the result files show which frame the runner 
 flat grey image of value 10 * (frame number), and the fake answers x = that value / 10, y = frame count seen,
 w = the onnxruntime threads it was built with, h = 1.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

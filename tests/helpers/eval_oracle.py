@@ -7,6 +7,7 @@ per sequence and threshold for every toy benchmark, tracker and protocol (pytrac
 "messy" tracker: it refuses such files). The cgtrack-eval results were also compared once with the toolkits'
 own code on these files (pytracking's calc_seq_err_robust, pysot-toolkit's OPEBenchmark): identical curves.
 """
+
 from __future__ import annotations
 
 import json
@@ -43,9 +44,11 @@ def dist(ax, ay, bx, by):
 
 def counts(measures):
     """measures: (overlap, error, normalised error) per frame -> hit counts per threshold."""
-    return {"success": [sum(m[0] > t for m in measures) for t in SUCCESS_T],
-            "precision": [sum(m[1] <= d for m in measures) for d in PIXEL_T],
-            "norm_precision": [sum(m[2] <= d for m in measures) for d in NORM_T]}
+    return {
+        "success": [sum(m[0] > t for m in measures) for t in SUCCESS_T],
+        "precision": [sum(m[1] <= d for m in measures) for d in PIXEL_T],
+        "norm_precision": [sum(m[2] <= d for m in measures) for d in NORM_T],
+    }
 
 
 def pytracking(gt, pred, absent, uav_rules):
@@ -100,11 +103,13 @@ def pysot(gt, pred, absent):
 
 def toy_files(root: Path, dataset: str, name: str):
     """(ground-truth file, result folder) of a toy sequence, by the layout rules of each benchmark."""
-    anno = {"uav123": root / "anno" / "UAV123" / f"{name}.txt",
-            "uav123_10fps": root / "anno" / "UAV123_10fps" / f"{name}.txt",
-            "uavtrack112": root / "anno" / f"{name}.txt",
-            "otb100": root / name / "groundtruth_rect.txt",
-            "lasot": root / name.split("-")[0] / name / "groundtruth.txt"}[dataset]
+    anno = {
+        "uav123": root / "anno" / "UAV123" / f"{name}.txt",
+        "uav123_10fps": root / "anno" / "UAV123_10fps" / f"{name}.txt",
+        "uavtrack112": root / "anno" / f"{name}.txt",
+        "otb100": root / name / "groundtruth_rect.txt",
+        "lasot": root / name.split("-")[0] / name / "groundtruth.txt",
+    }[dataset]
     return anno, root / "results"
 
 
@@ -122,8 +127,12 @@ def oracle_counts(root: Path, dataset: str, names):
                 gt, pred = read_rows(anno), read_rows(results / tracker / f"{name}.txt")
                 if dataset == "lasot":
                     folder = anno.parent
-                    absent = [o or v for o, v in zip(read_flags(folder / "full_occlusion.txt"),
-                                                     read_flags(folder / "out_of_view.txt"))]
+                    absent = [
+                        o or v
+                        for o, v in zip(
+                            read_flags(folder / "full_occlusion.txt"), read_flags(folder / "out_of_view.txt")
+                        )
+                    ]
                 else:
                     absent = [False] * len(gt)
                 hits = pytracking(gt, pred, absent, uav_rules) if protocol == "pytracking" else pysot(gt, pred, absent)
@@ -135,9 +144,11 @@ def oracle_counts(root: Path, dataset: str, names):
 def write_golden() -> None:
     from helpers.eval_datasets import toy_benchmark
 
-    golden = {"about": "hit counts per sequence and threshold (success: IoU > k/20, precision: error <= d px, "
-                       "normalised precision: error <= d/100) of the toy benchmarks of tests/helpers/"
-                       "eval_datasets.py (toy_benchmark, seed 0), computed by tests/helpers/eval_oracle.py"}
+    golden = {
+        "about": "hit counts per sequence and threshold (success: IoU > k/20, precision: error <= d px, "
+        "normalised precision: error <= d/100) of the toy benchmarks of tests/helpers/"
+        "eval_datasets.py (toy_benchmark, seed 0), computed by tests/helpers/eval_oracle.py"
+    }
     for dataset in TOY_DATASETS:
         with tempfile.TemporaryDirectory() as tmp:
             names = list(toy_benchmark(Path(tmp), dataset))

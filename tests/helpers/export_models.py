@@ -1,4 +1,5 @@
 """Models for the exporter tests: build_cgtrack's seeded random CGTrack made decisive."""
+
 from __future__ import annotations
 
 import torch
@@ -38,8 +39,9 @@ def _pass_through_eg(block) -> None:
 
 
 @torch.no_grad()
-def decisive_model(seed: int = 0, score_gain: float = 1.0, score_bias: float = 0.0, offset_xy=(0.3, 0.7),
-                   size_wh=(0.3125, 0.2)):
+def decisive_model(
+    seed: int = 0, score_gain: float = 1.0, score_bias: float = 0.0, offset_xy=(0.3, 0.7), size_wh=(0.3125, 0.2)
+):
     """A CGTrack-T (random, BN-calibrated) with decisive, input-driven score maps and known constant boxes.
 
     - score: the branch's EG blocks pass the reduce conv's first 32 channels through unchanged, so the score is a
@@ -60,7 +62,10 @@ def decisive_model(seed: int = 0, score_gain: float = 1.0, score_bias: float = 0
         conv.weight.zero_()
         target = torch.tensor(values, dtype=torch.float32)
         conv.bias.copy_(target if role == "offset" else torch.log(target / (1 - target)))
-    model.weights_info = {"source": "random-init", "seed": seed,
-                          "test_model": f"decisive: calibrated BN, pass-through score branch x{score_gain}, "
-                                        f"constant offset {tuple(offset_xy)} and size {tuple(size_wh)}"}
+    model.weights_info = {
+        "source": "random-init",
+        "seed": seed,
+        "test_model": f"decisive: calibrated BN, pass-through score branch x{score_gain}, "
+        f"constant offset {tuple(offset_xy)} and size {tuple(size_wh)}",
+    }
     return model.eval()

@@ -1,4 +1,5 @@
 """IoU and a track-a-clip loop for tests (kept here so tests do not depend on the evaluation package)."""
+
 import numpy as np
 
 

@@ -1,5 +1,6 @@
 """Hostile inputs for tests/test_hostile.py: model files with edited metadata, a network that turns NaN on some
 frames only, damaged videos, a small full-able file system, and CLIs run as real processes."""
+
 from __future__ import annotations
 
 import contextlib
@@ -57,15 +58,21 @@ def nan_on_glare(path, glare: float = 1.5) -> Path:
     for node in model.graph.node:
         if node.op_type == "Identity" and node.input[0] == "score_raw":
             node.input[0] = "score_checked"
-    model.graph.initializer.extend([numpy_helper.from_array(np.array(glare, np.float32), "glare"),
-                                    numpy_helper.from_array(np.array(0.0, np.float32), "nothing")])
-    model.graph.node.extend([
-        helper.make_node("ReduceMean", ["search"], ["brightness"], keepdims=1),
-        helper.make_node("Sub", ["glare", "brightness"], ["margin"]),
-        helper.make_node("Sqrt", ["margin"], ["root"]),  # NaN above the glare level
-        helper.make_node("Mul", ["root", "nothing"], ["zero_or_nan"]),
-        helper.make_node("Add", ["score_raw", "zero_or_nan"], ["score_checked"]),
-    ])
+    model.graph.initializer.extend(
+        [
+            numpy_helper.from_array(np.array(glare, np.float32), "glare"),
+            numpy_helper.from_array(np.array(0.0, np.float32), "nothing"),
+        ]
+    )
+    model.graph.node.extend(
+        [
+            helper.make_node("ReduceMean", ["search"], ["brightness"], keepdims=1),
+            helper.make_node("Sub", ["glare", "brightness"], ["margin"]),
+            helper.make_node("Sqrt", ["margin"], ["root"]),  # NaN above the glare level
+            helper.make_node("Mul", ["root", "nothing"], ["zero_or_nan"]),
+            helper.make_node("Add", ["score_raw", "zero_or_nan"], ["score_checked"]),
+        ]
+    )
     _topological(model)
     onnx.checker.check_model(model, full_check=True)
     onnx.save(model, str(path))
@@ -133,8 +140,9 @@ def small_tmpfs(parent: Path, size: str = "256k") -> Iterator[Path]:
         pytest.skip(reason)
     mount_point = Path(parent) / f"tmpfs-{uuid.uuid4().hex[:8]}"
     mount_point.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mount_point)],
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mount_point)], capture_output=True, text=True
+    )
     if done.returncode != 0:
         mount_point.rmdir()
         pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip() or done.returncode}")
@@ -163,8 +171,14 @@ def start_cli(module: str, args, cwd=None) -> subprocess.Popen:
     """A cgtrack CLI (`python -m` style call of module.main) as its own process, stderr captured."""
     code = f"import sys; from {module} import main; main(sys.argv[1:])"
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    return subprocess.Popen([sys.executable, "-c", code, *[str(a) for a in args]], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", code, *[str(a) for a in args]],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def wait_for(predicate, timeout: float, process: Optional[subprocess.Popen] = None, poll: float = 0.05) -> bool:

@@ -1,4 +1,5 @@
 """Helpers for tests that need a PyTorch CGTrack with non-trivial weights."""
+
 import torch
 from torch import nn
 

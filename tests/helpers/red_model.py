@@ -6,6 +6,7 @@ every cell points at the blob's centre; size = sqrt(12 * variance) of the red pi
 uniform rectangle, normalised to the crop. A tracker that crops, decodes and maps back correctly follows a red
 target with it; one with any geometry error drifts.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -20,12 +21,14 @@ def _const(name, array):
     return numpy_helper.from_array(np.asarray(array, dtype=np.float32), name)
 
 
-def build_red_detector(path=None, layout: str = "default", contract: ModelContract = None,
-                       metadata: bool = True) -> onnx.ModelProto:
+def build_red_detector(
+    path=None, layout: str = "default", contract: ModelContract = None, metadata: bool = True
+) -> onnx.ModelProto:
     """Build (and optionally save to ``path``) the red detector. layout "opencv" gives output1/2/3 names and a
     BGR network input, as the contract of that layout says."""
-    contract = contract or ModelContract.for_variant(get_variant("t"), opset=17, layout=layout,
-                                                     weights={"source": "hand-built red-blob detector (tests)"})
+    contract = contract or ModelContract.for_variant(
+        get_variant("t"), opset=17, layout=layout, weights={"source": "hand-built red-blob detector (tests)"}
+    )
     n = contract.search_size
     stride = contract.feature_stride
     feat = n // stride
@@ -39,51 +42,86 @@ def build_red_detector(path=None, layout: str = "default", contract: ModelContra
     cells = np.arange(feat, dtype=np.float32)
     ix = np.broadcast_to(cells.reshape(1, 1, 1, feat), (1, 1, feat, feat))
     iy = np.broadcast_to(cells.reshape(1, 1, feat, 1), (1, 1, feat, feat))
-    inits = [_const("mean", mean), _const("std", std), _const("xgrid", xgrid), _const("ygrid", ygrid),
-             _const("ix", ix), _const("iy", iy), _const("half", 0.5), _const("sharp", 20.0),
-             _const("eps", 1e-6), _const("twelve", 12.0), _const("zero", 0.0), _const("stride", float(stride)),
-             _const("crop", float(n)),
-             numpy_helper.from_array(np.array([1, 1, 1], np.int64), "split3"),
-             numpy_helper.from_array(np.array([1, 1, feat, feat], np.int64), "mapshape")]
+    inits = [
+        _const("mean", mean),
+        _const("std", std),
+        _const("xgrid", xgrid),
+        _const("ygrid", ygrid),
+        _const("ix", ix),
+        _const("iy", iy),
+        _const("half", 0.5),
+        _const("sharp", 20.0),
+        _const("eps", 1e-6),
+        _const("twelve", 12.0),
+        _const("zero", 0.0),
+        _const("stride", float(stride)),
+        _const("crop", float(n)),
+        numpy_helper.from_array(np.array([1, 1, 1], np.int64), "split3"),
+        numpy_helper.from_array(np.array([1, 1, feat, feat], np.int64), "mapshape"),
+    ]
     N = helper.make_node
     nodes = [
-        N("Mul", ["search", "std"], ["scaled"]), N("Add", ["scaled", "mean"], ["pixels"]),
+        N("Mul", ["search", "std"], ["scaled"]),
+        N("Add", ["scaled", "mean"], ["pixels"]),
         N("Split", ["pixels", "split3"], ["c0", "c1", "c2"], axis=1),
         N("Max", [f"c{others[0]}", f"c{others[1]}"], ["rest"]),
-        N("Sub", [f"c{red_channel}", "rest"], ["redness"]), N("Sub", ["redness", "half"], ["shifted"]),
-        N("Mul", ["shifted", "sharp"], ["logit"]), N("Sigmoid", ["logit"], ["mask"]),
+        N("Sub", [f"c{red_channel}", "rest"], ["redness"]),
+        N("Sub", ["redness", "half"], ["shifted"]),
+        N("Mul", ["shifted", "sharp"], ["logit"]),
+        N("Sigmoid", ["logit"], ["mask"]),
         # score: share of red per cell, plus 0 x template so the template input is really consumed
         N("AveragePool", ["mask"], ["cellred"], kernel_shape=[stride, stride], strides=[stride, stride]),
-        N("ReduceMean", ["template"], ["tmean"], keepdims=1), N("Mul", ["tmean", "zero"], ["tzero"]),
+        N("ReduceMean", ["template"], ["tmean"], keepdims=1),
+        N("Mul", ["tmean", "zero"], ["tzero"]),
         N("Add", ["cellred", "tzero"], ["score_raw"]),
         # centroid and second moments of the mask, in crop pixels
-        N("ReduceSum", ["mask"], ["mass0"], keepdims=1), N("Add", ["mass0", "eps"], ["mass"]),
-        N("Mul", ["mask", "xgrid"], ["mx"]), N("ReduceSum", ["mx"], ["sx"], keepdims=1),
+        N("ReduceSum", ["mask"], ["mass0"], keepdims=1),
+        N("Add", ["mass0", "eps"], ["mass"]),
+        N("Mul", ["mask", "xgrid"], ["mx"]),
+        N("ReduceSum", ["mx"], ["sx"], keepdims=1),
         N("Div", ["sx", "mass"], ["cx"]),
-        N("Mul", ["mask", "ygrid"], ["my"]), N("ReduceSum", ["my"], ["sy"], keepdims=1),
+        N("Mul", ["mask", "ygrid"], ["my"]),
+        N("ReduceSum", ["my"], ["sy"], keepdims=1),
         N("Div", ["sy", "mass"], ["cy"]),
-        N("Mul", ["mx", "xgrid"], ["mxx"]), N("ReduceSum", ["mxx"], ["sxx"], keepdims=1),
-        N("Div", ["sxx", "mass"], ["exx"]), N("Mul", ["cx", "cx"], ["cx2"]), N("Sub", ["exx", "cx2"], ["vx"]),
-        N("Mul", ["my", "ygrid"], ["myy"]), N("ReduceSum", ["myy"], ["syy"], keepdims=1),
-        N("Div", ["syy", "mass"], ["eyy"]), N("Mul", ["cy", "cy"], ["cy2"]), N("Sub", ["eyy", "cy2"], ["vy"]),
+        N("Mul", ["mx", "xgrid"], ["mxx"]),
+        N("ReduceSum", ["mxx"], ["sxx"], keepdims=1),
+        N("Div", ["sxx", "mass"], ["exx"]),
+        N("Mul", ["cx", "cx"], ["cx2"]),
+        N("Sub", ["exx", "cx2"], ["vx"]),
+        N("Mul", ["my", "ygrid"], ["myy"]),
+        N("ReduceSum", ["myy"], ["syy"], keepdims=1),
+        N("Div", ["syy", "mass"], ["eyy"]),
+        N("Mul", ["cy", "cy"], ["cy2"]),
+        N("Sub", ["eyy", "cy2"], ["vy"]),
         # offset map: centroid in cells minus each cell's index
-        N("Div", ["cx", "stride"], ["cxc"]), N("Sub", ["cxc", "ix"], ["offx"]),
-        N("Div", ["cy", "stride"], ["cyc"]), N("Sub", ["cyc", "iy"], ["offy"]),
+        N("Div", ["cx", "stride"], ["cxc"]),
+        N("Sub", ["cxc", "ix"], ["offx"]),
+        N("Div", ["cy", "stride"], ["cyc"]),
+        N("Sub", ["cyc", "iy"], ["offy"]),
         N("Concat", ["offx", "offy"], ["offset_raw"], axis=1),
         # size map: extent of a uniform rectangle with that variance, normalised to the crop
-        N("Relu", ["vx"], ["vxp"]), N("Mul", ["vxp", "twelve"], ["vx12"]), N("Sqrt", ["vx12"], ["wpx"]),
-        N("Div", ["wpx", "crop"], ["wn"]), N("Expand", ["wn", "mapshape"], ["wmap"]),
-        N("Relu", ["vy"], ["vyp"]), N("Mul", ["vyp", "twelve"], ["vy12"]), N("Sqrt", ["vy12"], ["hpx"]),
-        N("Div", ["hpx", "crop"], ["hn"]), N("Expand", ["hn", "mapshape"], ["hmap"]),
+        N("Relu", ["vx"], ["vxp"]),
+        N("Mul", ["vxp", "twelve"], ["vx12"]),
+        N("Sqrt", ["vx12"], ["wpx"]),
+        N("Div", ["wpx", "crop"], ["wn"]),
+        N("Expand", ["wn", "mapshape"], ["wmap"]),
+        N("Relu", ["vy"], ["vyp"]),
+        N("Mul", ["vyp", "twelve"], ["vy12"]),
+        N("Sqrt", ["vy12"], ["hpx"]),
+        N("Div", ["hpx", "crop"], ["hn"]),
+        N("Expand", ["hn", "mapshape"], ["hmap"]),
         N("Concat", ["wmap", "hmap"], ["size_raw"], axis=1),
     ]
     names = contract.output_names
     raw = {"score": "score_raw", "offset": "offset_raw", "size": "size_raw"}
     nodes += [N("Identity", [raw[role]], [names[role]]) for role in OUTPUT_ROLES]
-    inputs = [helper.make_tensor_value_info(contract.inputs[r]["name"], TensorProto.FLOAT, contract.inputs[r]["shape"])
-              for r in ("template", "search")]
-    outputs = [helper.make_tensor_value_info(names[r], TensorProto.FLOAT, contract.outputs[r]["shape"])
-               for r in OUTPUT_ROLES]
+    inputs = [
+        helper.make_tensor_value_info(contract.inputs[r]["name"], TensorProto.FLOAT, contract.inputs[r]["shape"])
+        for r in ("template", "search")
+    ]
+    outputs = [
+        helper.make_tensor_value_info(names[r], TensorProto.FLOAT, contract.outputs[r]["shape"]) for r in OUTPUT_ROLES
+    ]
     graph = helper.make_graph(nodes, "red_blob_detector", inputs, outputs, inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="cgtrack-tests")
     model.ir_version = 8

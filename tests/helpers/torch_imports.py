@@ -7,6 +7,7 @@ level means what runs at import: statements inside functions are not followed, a
 that handles ImportError is optional, as is anything under `if TYPE_CHECKING`. A function's body is read whole,
 since everything in it runs when the test does; `pytest.importorskip("x")` counts as importing x.
 """
+
 from __future__ import annotations
 
 import ast
@@ -65,8 +66,14 @@ def _imported_names(node: ast.AST, package: str) -> Iterator[str]:
         module = _absolute(node, package)
         yield module
         yield from (f"{module}.{alias.name}" for alias in node.names)  # names that are submodules
-    elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "importorskip"
-          and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+    elif (
+        isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Attribute)
+        and node.func.attr == "importorskip"
+        and node.args
+        and isinstance(node.args[0], ast.Constant)
+        and isinstance(node.args[0].value, str)
+    ):
         yield node.args[0].value
 
 

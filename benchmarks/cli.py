@@ -15,6 +15,11 @@ from cgtrack_deploy.errors import OutputPathError
 PROG = "cgtrack-bench"
 RUNTIME_ALIASES = {"onnx": "onnxruntime", "torch": "pytorch", "eager": "pytorch"}
 DEFAULT_BACKENDS = "pytorch,torchscript,onnxruntime,openvino"
+DEFAULT_BACKENDS_FOR_MODELS = "pytorch,onnxruntime,openvino"  # given .onnx files: no TorchScript file to time
+
+
+def default_backends(models) -> str:
+    return DEFAULT_BACKENDS_FOR_MODELS if models else DEFAULT_BACKENDS
 
 
 def _int_list(value: str, option: str) -> list:
@@ -104,10 +109,9 @@ def check_outputs(json_path, markdown_path, inputs) -> None:
 @click.option("--variant", default=None, help="t, s, b, a comma list, or all [default: t; with --model: the files'].")
 @click.option(
     "--backends",
-    default=DEFAULT_BACKENDS,
-    show_default=True,
+    default=None,
     help="Runtimes to time, registry names (onnx = onnxruntime, torch or eager = pytorch); each runs "
-    "every file it reads.",
+    f"every file it reads. [default: {DEFAULT_BACKENDS}; with --model: {DEFAULT_BACKENDS_FOR_MODELS}]",
 )
 @click.option(
     "--precision",
@@ -198,7 +202,7 @@ def command(
     if variant is not None:
         variants = list(VARIANTS) if variant.lower() == "all" else _names(variant, list(VARIANTS), "--variant")
     settings = SuiteSettings(
-        runtimes=_names(backends, runtime_names(), "--backends", RUNTIME_ALIASES),
+        runtimes=_names(backends or default_backends(models), runtime_names(), "--backends", RUNTIME_ALIASES),
         threads=_int_list(threads, "--threads"),
         variants=variants,
         models=list(models),

@@ -406,6 +406,17 @@ def test_refused_before_measuring(make_args, message, red_onnx, tmp_path):
     assert "GEMM" not in result.output  # nothing was measured
 
 
+def test_default_backends_are_those_that_read_the_run_s_files():
+    from cgtrack_deploy.benchmarks.cli import default_backends
+    from cgtrack_deploy.runtimes import get_runtime
+
+    exported = default_backends([]).split(",")
+    assert "torchscript" in exported and "onnxruntime" in exported
+    given = default_backends(["m.onnx"]).split(",")
+    assert "pytorch" in given  # the reference, rebuilt from the file's weights
+    assert all("onnx" in get_runtime(name).reads for name in given if name != "pytorch")
+
+
 def test_model_without_contract_is_refused(tmp_path, red_onnx):
     import onnx
 

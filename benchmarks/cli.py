@@ -15,11 +15,18 @@ from cgtrack_deploy.errors import OutputPathError
 PROG = "cgtrack-bench"
 RUNTIME_ALIASES = {"onnx": "onnxruntime", "torch": "pytorch", "eager": "pytorch"}
 DEFAULT_BACKENDS = "pytorch,torchscript,onnxruntime,openvino"
-DEFAULT_BACKENDS_FOR_MODELS = "pytorch,onnxruntime,openvino"  # given .onnx files: no TorchScript file to time
 
 
 def default_backends(models) -> str:
-    return DEFAULT_BACKENDS_FOR_MODELS if models else DEFAULT_BACKENDS
+    """Every default runtime; with given .onnx files, those of them that read ONNX and the PyTorch reference."""
+    if not models:
+        return DEFAULT_BACKENDS
+    from cgtrack_deploy.runtimes import get_runtime  # imports numpy: not at module level (see above)
+
+    from .timing import REFERENCE_RUNTIME
+
+    names = DEFAULT_BACKENDS.split(",")
+    return ",".join(n for n in names if n == REFERENCE_RUNTIME or "onnx" in get_runtime(n).reads)
 
 
 def _int_list(value: str, option: str) -> list:
@@ -111,7 +118,8 @@ def check_outputs(json_path, markdown_path, inputs) -> None:
     "--backends",
     default=None,
     help="Runtimes to time, registry names (onnx = onnxruntime, torch or eager = pytorch); each runs "
-    f"every file it reads. [default: {DEFAULT_BACKENDS}; with --model: {DEFAULT_BACKENDS_FOR_MODELS}]",
+    f"every file it reads. [default: {DEFAULT_BACKENDS}; with --model: those of them that read ONNX files, and "
+    "pytorch]",
 )
 @click.option(
     "--precision",

@@ -266,9 +266,12 @@ def time_interleaved(
         workers, results, refused = {}, {}, {}
         for backend in backends:
             log(f"[{contract.variant} @{threads}t] loading {backend.label}")
-            w = stack.enter_context(worker(threads, f"{backend.label} ({threads} thread(s))"))
+            own = contextlib.ExitStack()
+            stack.push(own)  # the worker ends with the others, or at once when it is refused
+            w = own.enter_context(worker(threads, f"{backend.label} ({threads} thread(s))"))
             opened = w.call(open_backend, backend, threads, crops)
             if "refused" in opened:
+                own.close()
                 log(f"[{contract.variant} @{threads}t] {backend.label} not timed: {opened['refused']}")
                 refused[backend.label] = opened["refused"]
                 continue

@@ -25,7 +25,11 @@ class OnnxHeader:
     has_graph: bool = False
 
 
-def _varint(data: "Buffer", pos: int) -> Tuple[int, int]:
+Buffer = Union[bytes, memoryview]
+FieldValue = Union[int, Buffer]
+
+
+def _varint(data: Buffer, pos: int) -> Tuple[int, int]:
     value, shift = 0, 0
     while True:
         if pos >= len(data):
@@ -52,10 +56,6 @@ def _read_varint(stream: BinaryIO) -> int:
         shift += 7
         if shift > 63:
             raise ValueError("varint longer than 64 bits")
-
-
-Buffer = Union[bytes, memoryview]
-FieldValue = Union[int, Buffer]
 
 
 def _fields(data: Buffer) -> Iterator[Tuple[int, int, FieldValue]]:

@@ -19,13 +19,13 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 from .errors import SelfTestError
+from .runtimes.registry import DEFAULT_RUNTIME
 
 SPEC_VERSION = 1
 FRAME_SIZE = (240, 320)  # height, width
 INIT_BOX = (132.0, 92.0, 48.0, 40.0)  # x, y, w, h in the first frame
 MOTION = (6, 4)  # target displacement per frame, pixels
 STEPS = 2  # tracked frames after the init frame: two network calls
-RECORDING_RUNTIMES = ("onnxruntime", "torchscript")  # export records each format's self-test with its own runtime
 # Contract fields that do not change what the tracker does; every other field is covered by the stored digest, so
 # an edit that leaves the two steps' boxes alone (a lost threshold, a minimum box size) is still caught.
 UNDIGESTED_FIELDS = ("weights", "parity", "precision_details", "self_test", "toolkit_version")
@@ -155,7 +155,7 @@ def verify(tracker, spec: Dict[str, Any], source: str) -> Dict[str, float]:
         runtime = tracker.network.describe().get("runtime", "this runtime")
         cause = (
             "its contract or graph was changed after export"
-            if runtime in RECORDING_RUNTIMES
+            if runtime in DEFAULT_RUNTIME.values()  # export records a file's self-test with its kind's default
             else f"its contract or graph was changed after export, or {runtime} computes this graph differently "
             f"from the runtime the self-test was recorded with by more than the file's tolerance"
         )

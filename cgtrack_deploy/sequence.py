@@ -111,8 +111,8 @@ class Sequence:
         """Frames whose box is finite and non-empty and that are not flagged absent."""
         with np.errstate(invalid="ignore"):
             boxed = np.isfinite(self.gt).all(axis=1) & (self.gt[:, 2] > 0) & (self.gt[:, 3] > 0)
-        absent = np.zeros(len(self.gt), dtype=bool) if self.absent is None else self.absent
-        return boxed & ~absent
+        assert self.absent is not None, "__post_init__ fills it"
+        return boxed & ~self.absent
 
     def load(self, index: int) -> np.ndarray:
         """Frame ``index`` as a BGR uint8 image."""

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import pytest
 
+from helpers.cli import QUICK_BENCH
+
 REPO = Path(__file__).resolve().parents[1]
 SOURCES = ("pyproject.toml", "README.md", "cgtrack_deploy", "models", "export", "benchmarks", "training")
 PROBE = textwrap.dedent("""
@@ -100,18 +102,7 @@ def test_installed_bench_runs_from_the_repository_root(installed, red_onnx, tmp_
             red_onnx,
             "--backends",
             "onnxruntime",
-            "--threads",
-            "1",
-            "--runs",
-            "2",
-            "--warmup",
-            "0",
-            "--parity-inputs",
-            "1",
-            "--tracker-frames",
-            "2",
-            "--gemm-size",
-            "512",
+            *QUICK_BENCH,
             "--quiet",
             "--json",
             out,

@@ -12,6 +12,7 @@ import textwrap
 import pytest
 
 from helpers.blocked_imports import BLOCKED, run_blocked, write_blockers
+from helpers.cli import QUICK_BENCH
 
 TRACK_SCRIPT = textwrap.dedent("""
     import json, sys
@@ -175,18 +176,7 @@ def test_bench_on_an_exported_file_without_torch(blocker_dir, exported_t_onnx, t
             "onnxruntime",
             "--model",
             str(path),
-            "--threads",
-            "1",
-            "--runs",
-            "2",
-            "--warmup",
-            "0",
-            "--parity-inputs",
-            "1",
-            "--tracker-frames",
-            "2",
-            "--gemm-size",
-            "512",
+            *QUICK_BENCH,
             "--profile",
             "--quiet",
             "--json",

@@ -7,6 +7,22 @@ from dataclasses import dataclass
 
 from click.testing import CliRunner
 
+# The smallest cgtrack-bench run that still goes through every stage on one thread.
+QUICK_BENCH = [
+    "--threads",
+    "1",
+    "--runs",
+    "2",
+    "--warmup",
+    "0",
+    "--parity-inputs",
+    "1",
+    "--tracker-frames",
+    "2",
+    "--gemm-size",
+    "512",
+]
+
 
 @dataclass
 class CliResult:

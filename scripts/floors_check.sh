@@ -110,7 +110,7 @@ if [ "$(cat "$VENV/.pins" 2>/dev/null)" != "$key" ]; then
     echo "$key" >"$VENV/.pins"
 fi
 env -u VIRTUAL_ENV -u PYTHONPATH "$VENV/bin/python" -m pip install -q --no-deps --force-reinstall "$wheel"
-# from the work folder: in the clone, `python -m` would import the source folder cgtrack_deploy/ first
+# from the work folder: in the clone, `python -m` would import the source folder src/cgtrack_deploy/ first
 run=(env -C "$WORK" -u VIRTUAL_ENV -u PYTHONPATH OMP_NUM_THREADS=1)
 CHECK=$WORK check_env jetson "$VENV/bin/python" "${tests[@]}"
 log "jetson: passed in $((SECONDS - start)) s"

@@ -3,7 +3,7 @@
 # samples / batch 8) on one thread, export it, and compare random vs trained weights and the ONNX vs PyTorch
 # trackers on held-out synthetic clips (seeds 1000000-1000019; the recipe was chosen on the separate validation
 # clips 1000100-1000119, `--first 100`). The step count fixes the model; the time it takes depends on the machine
-# (27 min of training on the 2-core machine of training/README.md). --max-minutes (MAX_MINUTES, default 120; 0: no
+# (27 min of training on the 2-core machine of src/cgtrack_deploy/training/README.md). --max-minutes (MAX_MINUTES, default 120; 0: no
 # limit) is only a safety net: past it training fails (exit 1) and leaves $OUT/checkpoint.pth, which
 # `.venv/bin/cgtrack-train --resume $OUT/checkpoint.pth` finishes into the same model as an uninterrupted run.
 set -euo pipefail

@@ -82,7 +82,7 @@ def red_clip():
 @pytest.fixture(scope="session")
 def random_t_model():
     """CGTrack-T (PyTorch, eval) with seeded random weights (seed 0) whose head is rescaled
-    (models/calibrate.py, calibrate_head_for_tracking) so that its boxes move and resize like a trained
+    (cgtrack_deploy.models.calibrate, calibrate_head_for_tracking) so that its boxes move and resize like a trained
     tracker's over real-looking crops."""
     from cgtrack_deploy.models import build_cgtrack
     from cgtrack_deploy.models.calibrate import calibrate_head_for_tracking

@@ -1,4 +1,4 @@
-"""The GEMM-peak graphs shipped as package data (cgtrack_deploy/data/matmul_*.onnx) are exactly what onnx.helper
+"""The GEMM-peak graphs shipped as package data (src/cgtrack_deploy/data/matmul_*.onnx) are exactly what onnx.helper
 builds from the definitions below, so a device can time them without the onnx package.
 
 Regenerate them after changing a definition: `python tests/test_bench_gemm_files.py`.

@@ -1,4 +1,4 @@
-"""The JSON control channel (cgtrack_deploy/live/control.py) over real UDP sockets on loopback, steering a
+"""The JSON control channel (cgtrack_deploy.live.control) over real UDP sockets on loopback, steering a
 small recording controller that stands in for LiveTracker's command interface."""
 
 from __future__ import annotations

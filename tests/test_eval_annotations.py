@@ -1,4 +1,4 @@
-"""The one box / label file reader (cgtrack_deploy/annotations.py) that evaluation and training share."""
+"""The one box / label file reader (cgtrack_deploy.annotations) that evaluation and training share."""
 
 import math
 

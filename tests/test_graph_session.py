@@ -1,4 +1,4 @@
-"""The session policy the exported graph runs under (cgtrack_deploy/runtimes/ort_network.py, session_options;
+"""The session policy the exported graph runs under (cgtrack_deploy.runtimes.ort_network, session_options;
 docs/performance.md, Session policy): what each spinning setting writes into onnxruntime's session config."""
 
 from __future__ import annotations

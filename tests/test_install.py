@@ -1,6 +1,6 @@
 """A wheel install works from the repository root: the installed console scripts, and every worker process
-cgtrack-bench spawns, import the installed package, not the source folder `cgtrack_deploy/` of the working
-directory (which has no `benchmarks` subpackage, so a worker that picked it up would fail).
+cgtrack-bench spawns, import the installed package, never the sources under `src/` of the checkout they run
+from.
 
 The wheel is built from a copy of the sources, installed with `pip install --target`, and run by the Python of a
 fresh virtual environment that sees this environment's dependencies but not its editable install (whose import
@@ -24,7 +24,7 @@ import pytest
 from helpers.cli import QUICK_BENCH
 
 REPO = Path(__file__).resolve().parents[1]
-SOURCES = ("pyproject.toml", "README.md", "cgtrack_deploy", "models", "export", "benchmarks", "training")
+SOURCES = ("pyproject.toml", "README.md", "src")
 PROBE = textwrap.dedent("""
     import atexit, os, sys
 
@@ -53,7 +53,7 @@ def installed(tmp_path_factory):
     for name in SOURCES:
         source = REPO / name
         if source.is_dir():
-            shutil.copytree(source, src / name, ignore=shutil.ignore_patterns("__pycache__", "results"))
+            shutil.copytree(source, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
         else:
             src.mkdir(exist_ok=True)
             shutil.copy2(source, src / name)

@@ -1,4 +1,4 @@
-"""The operator's live view (cgtrack_deploy/live/preview.py): over plain HTTP, and in a real headless Chromium.
+"""The operator's live view (cgtrack_deploy.live.preview): over plain HTTP, and in a real headless Chromium.
 
 Frames are synthetic clips with a solid red target on a static background, published with their ground-truth box;
 a shown image is identified by its red target and must carry the green box of that frame's record.

@@ -1,4 +1,5 @@
-"""The loopback camera stand-ins (benchmarks/live_streams.py) are what the live tests and benchmark say they are:
+"""The loopback camera stand-ins (cgtrack_deploy.benchmarks.live_streams)
+are what the live tests and benchmark say they are:
 stamps that survive H.264, an ffmpeg UDP MPEG-TS sender and a gst-rtsp-server camera that deliver the stamped
 frames, in order, at about the clip's rate, and that stop and restart on demand."""
 

@@ -1,4 +1,4 @@
-"""The MAVLink camera component (cgtrack_deploy/live/mavlink_camera.py) against a real pymavlink ground station
+"""The MAVLink camera component (cgtrack_deploy.live.mavlink_camera) against a real pymavlink ground station
 on loopback. The camera steers a small recording controller here (its records are fed by hand), except in the
 end-to-end test, where it steers a real LiveTracker over a video file."""
 

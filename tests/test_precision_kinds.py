@@ -1,4 +1,5 @@
-"""Which nodes int8 quantises by kind (export/quantize.py, int8_kinds): by default every Conv, MatMul and Gemm;
+"""Which nodes int8 quantises by kind (cgtrack_deploy.export.quantize, int8_kinds):
+by default every Conv, MatMul and Gemm;
 narrowed to 1x1 convs and Gemm, the grouped and spatial convs and the activation MatMul stay fp32 and only the
 1x1 conv computes in int8."""
 

@@ -1,4 +1,5 @@
-"""Why `--opencv` refuses int8 and fp16 (export/formats.py, OPENCV_REDUCED_PRECISION), measured with OpenCV 5.1:
+"""Why `--opencv` refuses int8 and fp16 (cgtrack_deploy.export.formats, OPENCV_REDUCED_PRECISION),
+measured with OpenCV 5.1:
 cv2.TrackerVit cannot load the fp16 graph, and it runs the QDQ int8 graph with arithmetic of its own, so its boxes
 leave onnxruntime's on the same file, where the fp32 file agrees within OpenCV's integer rounding
 (tests/test_export_opencv.py). If a newer OpenCV does better, this test fails: lift the refusal and test the

@@ -1,4 +1,4 @@
-"""benchmarks/precision_report.py: accuracy and timing measured in separate runs end up in one table."""
+"""cgtrack_deploy.benchmarks.precision_report: accuracy and timing measured in separate runs end up in one table."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The int8 gate's clips from the user's own footage (export/user_gate.py): the held-out part of an annotated
+"""The int8 gate's clips from the user's own footage (cgtrack_deploy.export.user_gate):
+the held-out part of an annotated
 source, and for a video with an init box the segment after the frames calibration used, begun from the fp32
 tracker's box there (the red-blob detector of tests/helpers/red_model.py tracks the red target)."""
 

@@ -1,4 +1,4 @@
-"""Lost and re-acquired (cgtrack_deploy/reacquire.py): the policy, the search geometry, the state machine on clips
+"""Lost and re-acquired (cgtrack_deploy.reacquire): the policy, the search geometry, the state machine on clips
 with known exits and re-entries (synthetic_exits.py), and the opt-in flag of cgtrack-eval.
 
 The state-machine tests run the hand-built red-blob detector (tests/helpers/red_model.py), a real detector of the

@@ -4,7 +4,7 @@ Both trackers share every line of pre/post-processing (cgtrack_deploy.processing
 network differs, so any box or score difference is the exported network's. The clip has >= 150 frames of motion,
 scale change and the target partly leaving the frame.
 
-The weights are seeded random (no CGTrack checkpoint exists), with the head calibrated (models/calibrate.py,
+The weights are seeded random (no CGTrack checkpoint exists), with the head calibrated (cgtrack_deploy.models.calibrate,
 calibrate_head_for_tracking) so boxes move and resize instead of saturating into a clipped corner. Equal boxes
 require the two networks to pick the same argmax cell every frame; the test reports the smallest top-1/top-2
 windowed-score gap met (the margin that agreement had) and how often the box touched the frame border

@@ -8,7 +8,7 @@ CACHE=$1
 CHECKPOINT=$2
 cd "$(dirname "$0")/../.."
 key=$( (sha256sum "$CHECKPOINT" | cut -d' ' -f1
-        sha256sum cgtrack_deploy/metadata.py cgtrack_deploy/selftest.py cgtrack_deploy/config.py) \
+        sha256sum src/cgtrack_deploy/metadata.py src/cgtrack_deploy/selftest.py src/cgtrack_deploy/config.py) \
         | sha256sum | cut -c1-16)
 OUT=$CACHE/models-$key
 mkdir -p "$CACHE"

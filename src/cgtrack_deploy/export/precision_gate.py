@@ -15,7 +15,7 @@ trackers follow slightly different, equally good paths (measured: an fp16 file w
 Two sets of clips, each judged on its own and both deciding: synthetic held-out clips (gate_clips: the training
 style from training.synthetic_source.HELD_OUT_SEED up, and the held-out styles of cgtrack_deploy.synthetic_styles
 from HELD_OUT_STYLE_SEED up, which calibration never uses), and the user's footage when there is some
-(export/user_gate.py). Footage without ground truth (a video and an init box) has no success AUC: the fp32
+(cgtrack_deploy.export.user_gate). Footage without ground truth (a video and an init box) has no success AUC: the fp32
 tracker's boxes are the reference there, and the same-state figures decide.
 """
 

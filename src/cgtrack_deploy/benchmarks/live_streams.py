@@ -408,7 +408,7 @@ def _video_pes_starts(datagram: bytes) -> int:
 
 
 class RtspServer(_Stream):
-    """benchmarks/rtsp_server.py (gst-rtsp-server under /usr/bin/python3) serving a clip in a loop at
+    """cgtrack_deploy.benchmarks.rtsp_server (gst-rtsp-server under /usr/bin/python3) serving a clip in a loop at
     rtsp://127.0.0.1:port/path; shared media, so every client sees the same live stream.
 
     The server sends frame k at started_at + k / fps on a fixed schedule, whether or not a client is

@@ -29,8 +29,8 @@ from typing import Dict, List, Optional
 
 from cgtrack_deploy.atomic import write_json_atomic, write_text_atomic
 from cgtrack_deploy.benchmarks.environment import cpu_busy_seconds, describe_cpu, load_average
+from cgtrack_deploy.benchmarks.report import CHECKOUT, RESULTS_DIR
 
-REPO = Path(__file__).resolve().parents[1]
 LASOT_SEQUENCES = 280
 LASOT_FRAMES = 685_000  # about; the test set's 280 sequences
 TINY_SEQUENCES = 30  # two-frame sequences of the overhead run
@@ -179,11 +179,11 @@ def main(argv: Optional[List[str]] = None) -> None:
     parser.add_argument("--model", required=True)
     parser.add_argument("--sequences", type=int, default=8)
     parser.add_argument("--frames", type=int, default=60)
-    parser.add_argument("--output", default=str(REPO / "benchmarks" / "results" / "cluster"))
+    parser.add_argument("--output", default=str(RESULTS_DIR / "cluster"))
     args = parser.parse_args(argv)
     import ray
 
-    sys.path.insert(0, str(REPO / "tests"))  # the tests' loopback cluster: run from the repository
+    sys.path.insert(0, str(CHECKOUT / "tests"))  # the tests' loopback cluster: run from the repository
     from helpers.ray_cluster import LoopbackCluster
 
     model = str(Path(args.model).resolve())

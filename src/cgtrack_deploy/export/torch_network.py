@@ -1,5 +1,5 @@
 """The PyTorch runtimes (need torch): the unfused PyTorch model (the reference every export is checked against)
-and TorchScript files, as Networks like the torch-free ones in cgtrack_deploy/runtimes.
+and TorchScript files, as Networks like the torch-free ones in cgtrack_deploy.runtimes.
 
 A Tracker over PyTorchNetwork shares every line of crop/normalise/decode/map-back code with the ONNX tracker,
 so tracker-level parity measures the networks alone.

@@ -29,7 +29,8 @@ def build_cgtrack(
     calibrate: bool = True,
 ) -> CGTrack:
     """A CGTrack in eval mode. With no checkpoint the weights are random but reproducible from `seed`, with
-    BatchNorm statistics calibrated on synthetic crops and white noise (models/calibrate.py) unless `calibrate`
+    BatchNorm statistics calibrated on synthetic crops and white noise
+    (cgtrack_deploy.models.calibrate) unless `calibrate`
     is False (counting parameters needs no calibration)."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)

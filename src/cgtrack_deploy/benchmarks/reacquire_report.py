@@ -1,4 +1,4 @@
-"""benchmarks/results/reacquire.md: the lost / re-acquire policy (cgtrack_deploy/reacquire.py), calibrated on one
+"""benchmarks/results/reacquire.md: the lost / re-acquire policy (cgtrack_deploy.reacquire), calibrated on one
 set of held-out exit clips and measured on another (docs/reacquire.md).
 
     python -m cgtrack_deploy.benchmarks.reacquire_report --model cgtrack_t_trained.onnx --threads 1
@@ -36,8 +36,8 @@ from cgtrack_deploy.synthetic_exits import ABSENT_BELOW, FPS, KINDS, RETURNED_AT
 from cgtrack_deploy.tracker import Tracker
 
 from .environment import describe_cpu, load_average
+from .report import RESULTS_DIR
 
-RESULTS = Path(__file__).resolve().parent / "results"
 PROG = "python -m cgtrack_deploy.benchmarks.reacquire_report"
 CALIBRATION_SEED, MEASURE_SEED = 3_000_000, 3_100_000
 SCORE_STEP = SIMILARITY_STEP = 0.05
@@ -497,7 +497,7 @@ def _num(value) -> str:
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="measuring processes")
 @click.option("--default-policy", is_flag=True, help="measure reacquire.DEFAULT_POLICY, not the calibration's choice")
 @click.option("--calibrate-only", is_flag=True, help="write the calibration alone (to set DEFAULT_POLICY from it)")
-@click.option("--output", type=click.Path(dir_okay=False), default=str(RESULTS / "reacquire.md"), show_default=True)
+@click.option("--output", type=click.Path(dir_okay=False), default=str(RESULTS_DIR / "reacquire.md"), show_default=True)
 def command(
     model,
     threads,

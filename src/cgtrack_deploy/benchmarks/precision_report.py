@@ -5,7 +5,7 @@
 
 Accuracy: each file's tracker on the held-out synthetic clips (training.evaluate.held_out_clips, seeds 1,000,000
 up; 20 x 100 frames by default): success AUC and mean IoU against the ground truth, and box IoU against the fp32
-file's tracker as the export's gate measures it (export/precision_gate.py): from the fp32 tracker's box each
+file's tracker as the export's gate measures it (cgtrack_deploy.export.precision_gate): from the fp32 tracker's box each
 frame (same crops), and free-running (each tracker following its own boxes). Timing: network p50 of every file at
 1 and 2 threads, interleaved in one run (call i of every file, then call i + 1), so other load falls on all alike; it
 needs a quiet machine to mean anything absolute. Each part is written into results/precision.json and the Markdown
@@ -24,9 +24,9 @@ import click
 import numpy as np
 
 from cgtrack_deploy.atomic import atomic_output
+from cgtrack_deploy.benchmarks.report import RESULTS_DIR
 from cgtrack_deploy.cli_support import run_command
 
-RESULTS = Path(__file__).resolve().parent / "results"
 PROG = "precision_report"
 
 
@@ -186,7 +186,7 @@ def study_section(study) -> List[str]:
     styles = sorted({k for r in study["rows"] for k in r["styles"]} - {"all"})
     lines = [
         "",
-        "## Which calibration choices move the p5 (export/calibration_study.py)",
+        "## Which calibration choices move the p5 (cgtrack_deploy.export.calibration_study)",
         "",
         f"Each row quantises the fp32 file afresh ({study['pairs']} calibration pairs); 'fallback nodes fp32' keeps "
         f"the {len(study['fallback_nodes'])} nodes the gated file keeps in fp32. Same-state box IoU against fp32, "
@@ -212,7 +212,7 @@ def size_section(sizes) -> List[str]:
     roles = sorted({k for s in sizes.values() for k in s["roles"]})
     lines = [
         "",
-        "## File size: where the bytes go (export/int8_size.py), MB",
+        "## File size: where the bytes go (cgtrack_deploy.export.int8_size), MB",
         "",
         "| file | total | " + " | ".join(roles) + " | graph and metadata |",
         "|---|---|" + "---|" * (len(roles) + 1),
@@ -248,7 +248,7 @@ def file_info(path: str) -> Dict:
 @click.option("--skip-accuracy", is_flag=True, help="keep the accuracy already in precision.json")
 @click.option("--styles", "style_clips", type=int, default=2, show_default=True, help="clips per held-out style")
 @click.option("--notes", type=click.Path(exists=True, dir_okay=False), help="Markdown appended as the closing note")
-@click.option("--output", type=click.Path(dir_okay=False), default=str(RESULTS / "precision.md"), show_default=True)
+@click.option("--output", type=click.Path(dir_okay=False), default=str(RESULTS_DIR / "precision.md"), show_default=True)
 def command(models, clips, frames, rounds, skip_timing, skip_accuracy, style_clips, notes, output):
     """Accuracy and speed of fp32, int8 and fp16 files of one model, side by side."""
     from cgtrack_deploy.benchmarks.environment import describe_cpu

@@ -22,9 +22,10 @@ from typing import Dict, List
 import click
 import numpy as np
 
+from cgtrack_deploy.benchmarks.report import RESULTS_DIR
 from cgtrack_deploy.cli_support import run_command
 
-RESULTS_JSON = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "precision.json"
+RESULTS_JSON = RESULTS_DIR / "precision.json"
 
 STUDY_SEED_OFFSET = 500_000
 CONFIGS = (

@@ -142,7 +142,7 @@ def layer_calls(model: torch.nn.Module, example) -> Dict[str, int]:
 def expected_conv_count(reference: torch.nn.Module, example) -> int:
     """The Conv nodes a fused export must have: one per Conv2d or Linear call of the unfused model (every
     Linear+BN is a 1x1 Conv on the token image), except that the EG head's branches share each conv
-    (models/head.py, SharedEGHead)."""
+    (cgtrack_deploy.models.head, SharedEGHead)."""
     calls = layer_calls(reference, example)
     total = sum(calls.values())
     head = getattr(reference, "head", None)

@@ -1,4 +1,4 @@
-"""Clip styles on top of the synthetic clips (cgtrack_deploy/synthetic.py, whose outputs stay as they are): other
+"""Clip styles on top of the synthetic clips (cgtrack_deploy.synthetic, whose outputs stay as they are): other
 textures, target shapes and sizes, motion blur, occlusion and lighting, for int8 calibration and for measuring
 whether a calibration generalises to styles it never saw (docs/precision.md, Calibration styles).
 

@@ -1,4 +1,4 @@
-"""The tracking loop (docs/design.md, Tracking) around any Network (cgtrack_deploy/runtimes).
+"""The tracking loop (docs/design.md, Tracking) around any Network (cgtrack_deploy.runtimes).
 
 A Tracker owns no network code: it takes a Network (callable ``(template, search) -> {role: array}`` carrying
 its ModelContract) and does everything else with processing.py, configured from that contract alone. Two

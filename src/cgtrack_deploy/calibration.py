@@ -19,7 +19,7 @@ being quantised) and every pair it feeds that network is recorded.
 
 `hold_out=True` keeps a part of a frames-folder or dataset source for the accuracy gate (split_sequences): every
 fifth sequence, or the last 40 % of the frames of a single sequence. A tracked source (init box only) is
-calibrated on its first frames, so the gate's part is what follows them (export/user_gate.py).
+calibrated on its first frames, so the gate's part is what follows them (cgtrack_deploy.export.user_gate).
 """
 
 from __future__ import annotations

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
 from .environment import FP16_ARITHMETIC, INT8_DOT_PRODUCT
 from .processes import THREAD_ENV_VARS
 from .timing import REFERENCE_RUNTIME
+
+# The report scripts run from a source checkout (an editable install): its root, and where the reports go.
+CHECKOUT = Path(__file__).resolve().parents[3]
+RESULTS_DIR = CHECKOUT / "benchmarks" / "results"
 
 LATENCY_HEADERS = [
     "variant",

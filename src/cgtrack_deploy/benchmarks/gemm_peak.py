@@ -5,7 +5,7 @@ thread count.
 
 The fp32 peak is the best library's median run (the median because a network's speed is taken at its p50; the
 best library so that the network's share is not flattered by a slow BLAS). onnxruntime's graphs are package data
-(cgtrack_deploy/data, symbolic sizes), so no onnx package is needed on a device.
+(src/cgtrack_deploy/data, symbolic sizes), so no onnx package is needed on a device.
 """
 
 from __future__ import annotations

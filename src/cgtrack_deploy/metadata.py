@@ -62,7 +62,7 @@ class ModelContract:
     parity: Dict[str, Any] = field(default_factory=dict)  # figures measured at export
     preprocessing_folded: Dict[str, Any] = field(default_factory=dict)  # e.g. {"bgr_to_rgb": true} for opencv
     precision_details: Dict[str, Any] = field(default_factory=dict)  # calibration, fp32 layers, gate figures
-    self_test: Optional[Dict[str, Any]] = None  # expected first tracking steps (cgtrack_deploy/selftest.py)
+    self_test: Optional[Dict[str, Any]] = None  # expected first tracking steps (cgtrack_deploy.selftest)
     toolkit_version: str = __version__
     schema_version: int = SCHEMA_VERSION
 

@@ -59,7 +59,7 @@ names = ("numpy", "onnxruntime", "click", "tqdm")
 print(", ".join([f"python {sys.version.split()[0]}", f"opencv {cv2.__version__}"] + [n + " " + version(n) for n in names]))' \
         | sed "s/^/floors check: $label: /"
     if ! "${run[@]}" /bin/sh -c "cd $CHECK/src && PYTHONPATH=$CHECK/scripts $python -m pytest -q -p no:cacheprovider \
-        -p py39_getsource -m 'not torch' $*" >"$WORK/pytest-$label.log" 2>&1; then
+        -m 'not torch' $*" >"$WORK/pytest-$label.log" 2>&1; then
         tail -n 30 "$WORK/pytest-$label.log" >&2
         echo "floors check: $label: device tests failed" >&2
         exit 1

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up (scripts/setup.sh), lint and check formatting (ruff), type-check the torch-free runtime package (mypy),
+# Set up (scripts/setup.sh), lint and check formatting (ruff), type-check the whole package (mypy),
 # and run the whole test suite on 2 workers.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -16,7 +16,7 @@ import uuid
 import pytest
 
 from cgtrack_deploy.benchmarks.cli import main
-from cgtrack_deploy.benchmarks.environment import usable_cpus
+from cgtrack_deploy.cli_support import usable_cpus
 from cgtrack_deploy.onnx_file import op_counts
 from helpers.cli import run_cli
 

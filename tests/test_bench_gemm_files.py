@@ -10,8 +10,11 @@ import sys
 from importlib import resources
 
 import numpy as np
-import onnx
 import pytest
+
+pytestmark = pytest.mark.torch
+onnx = pytest.importorskip("onnx")
+
 from onnx import TensorProto, helper
 
 from cgtrack_deploy.benchmarks.gemm_peak import GRAPH_FILES

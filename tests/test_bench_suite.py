@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import json
 
-import onnx
 import pytest
+
+pytestmark = pytest.mark.torch
+onnx = pytest.importorskip("onnx")
 
 from cgtrack_deploy.benchmarks.cli import main
 from cgtrack_deploy.config import VARIANTS
-from cgtrack_deploy.paper import MODEL_COUNTS
+from cgtrack_deploy.export.paper import MODEL_COUNTS
 from helpers.cli import run_cli
 
 TINY = [

@@ -44,10 +44,47 @@ def test_time_calls_counts_warmup_and_cycles_inputs():
         return {}
 
     inputs = [("t", f"s{i}") for i in range(3)]
-    times = timing.time_calls(network, inputs, warmup=2, runs=5)
+    times = timing.time_calls({"network": network}, runs=5, warmup=2, arguments=inputs)["network"]
     assert len(times) == 5 and all(t >= 0 for t in times)
     assert len(seen) == 7
     assert [s for _, s in seen[2:]] == ["s0", "s1", "s2", "s0", "s1"]
+
+
+class _FakeClock:
+    """A clock that only the fake calls move: each call advances it by its own cost."""
+
+    def __init__(self):
+        self.now = 0.0
+        self.reads = 0
+
+    def __call__(self) -> float:
+        self.reads += 1
+        return self.now
+
+
+def test_time_calls_interleaves_rotates_and_times_only_the_calls():
+    clock, order = _FakeClock(), []
+
+    def call(label, cost):
+        def run(*args):
+            order.append((label, args))
+            clock.now += cost
+
+        return run
+
+    calls = {"a": call("a", 1.0), "b": call("b", 2.0), "c": call("c", 4.0)}
+    arguments = [(0,), (1,)]
+    times = timing.time_calls(calls, runs=3, warmup=2, arguments=arguments, start=1, clock=clock)
+    # warm-up: each callable in turn, its arguments cycling from the first; the clock is not read
+    assert order[:6] == [("a", (0,)), ("a", (1,)), ("b", (0,)), ("b", (1,)), ("c", (0,)), ("c", (1,))]
+    # timed rounds: one call of each, the order rotated each round, round r taking arguments[(start + r) % 2]
+    assert order[6:] == [
+        ("a", (1,)), ("b", (1,)), ("c", (1,)),
+        ("b", (0,)), ("c", (0,)), ("a", (0,)),
+        ("c", (1,)), ("a", (1,)), ("b", (1,)),
+    ]  # fmt: skip
+    assert clock.reads == 2 * 9
+    assert times == {"a": [1.0] * 3, "b": [2.0] * 3, "c": [4.0] * 3}  # each call's own cost, warm-up excluded
 
 
 def test_round_sizes_split_runs_evenly():
@@ -261,7 +298,9 @@ def thread_settings_seen():
     return {name: os.environ.get(name) for name in processes.THREAD_ENV_VARS}, torch.get_num_threads()
 
 
+@pytest.mark.torch
 def test_worker_sets_its_threads_before_the_libraries_load(monkeypatch):
+    pytest.importorskip("torch")
     for name in processes.THREAD_ENV_VARS:
         monkeypatch.setenv(name, "3")  # what the worker would inherit without its initializer
     env, torch_threads = processes.run_once(1, "probe", thread_settings_seen)
@@ -438,6 +477,7 @@ def test_precision_lines_say_faster_or_slower_with_the_reason():
 
 
 # --- zero fill of random weights -----------------------------------------------------------------------
+@pytest.mark.torch
 def test_fill_zero_tensors_fills_only_all_zero_float_tensors():
     torch = pytest.importorskip("torch")
     from cgtrack_deploy.benchmarks.reference import fill_zero_tensors
@@ -466,6 +506,7 @@ def test_fill_zero_tensors_fills_only_all_zero_float_tensors():
 
 
 @pytest.mark.slow
+@pytest.mark.torch
 def test_reference_model_does_not_depend_on_the_worker_thread_count():
     """The export worker and the reference worker may run different thread counts: same weights in both."""
     torch = pytest.importorskip("torch")

@@ -3,7 +3,9 @@
 from pathlib import Path
 
 import pytest
-import torch
+
+pytestmark = pytest.mark.torch
+torch = pytest.importorskip("torch")
 
 from cgtrack_deploy.errors import CheckpointError
 from cgtrack_deploy.models import build_cgtrack, fuse_model, load_checkpoint, save_checkpoint

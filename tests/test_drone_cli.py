@@ -11,13 +11,16 @@ import socket
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.torch
+pytest.importorskip("onnx")
+
 os.environ.setdefault("MAVLINK20", "1")
 mavutil = pytest.importorskip("pymavlink.mavutil")
 
-from cgtrack_deploy.synthetic import make_clip  # noqa: E402
-from helpers.geometry import iou_xywh  # noqa: E402
-from helpers.hostile import start_cli, wait_for  # noqa: E402
-from helpers.live import events, frame_records, read_jsonl, write_clip  # noqa: E402
+from cgtrack_deploy.synthetic import make_clip
+from helpers.geometry import iou_xywh
+from helpers.hostile import start_cli, wait_for
+from helpers.live import events, frame_records, read_jsonl, write_clip
 
 M = mavutil.mavlink
 TRACK_RECTANGLE, STOP_TRACKING = 2005, 2010

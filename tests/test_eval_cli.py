@@ -166,18 +166,20 @@ def test_score_runs_without_torch_and_plots_need_matplotlib(toy):
         import sys
         for name in ("torch", "matplotlib"):
             sys.modules[name] = None  # makes `import name` raise ImportError
-        from click.testing import CliRunner
-        from cgtrack_deploy.evaluation.cli import cli as main
+        from cgtrack_deploy.evaluation.cli import main
         base = ["score", {str(perfect)!r}, "--dataset", "uav123", "--root", {str(root)!r},
                 "--sequences", "uav6,uav2"]
-        ok = CliRunner().invoke(main, base)
-        no_plots = CliRunner().invoke(main, base + ["--plots", {str(root / "p")!r}])
+        codes = []
+        for argv in (base, base + ["--plots", {str(root / "p")!r}]):
+            try:
+                main(argv)
+            except SystemExit as e:
+                codes.append(e.code)
         loaded = [m for m in sys.modules if m.split(".")[0] == "torch" and sys.modules[m] is not None]
-        print(ok.exit_code, no_plots.exit_code, loaded)
-        print(no_plots.output)
+        print(*codes, loaded)
     """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    first, message = out.stdout.split("\n", 1)
-    assert first == "0 1 []"
-    assert "--plots needs matplotlib" in message
+    assert out.stdout.splitlines()[-1] == "0 1 []", out.stderr
+    assert out.stderr.strip().splitlines() == [
+        "cgtrack-eval: error: --plots needs matplotlib (pip install 'cgtrack-deploy[eval]')"
+    ]

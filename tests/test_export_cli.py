@@ -7,8 +7,10 @@ import subprocess
 import sys
 
 import numpy as np
-import onnx
 import pytest
+
+pytestmark = pytest.mark.torch
+onnx = pytest.importorskip("onnx")
 
 from cgtrack_deploy.export import cli
 from cgtrack_deploy.metadata import ModelContract

@@ -7,17 +7,21 @@ it is exported once per session (conftest exported_sane_t). Extra exports here u
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 
 import numpy as np
-import onnx
 import pytest
-import torch
+
+pytestmark = pytest.mark.torch
+onnx = pytest.importorskip("onnx")
+torch = pytest.importorskip("torch")
+
 from onnx import TensorProto, helper
 
 from cgtrack_deploy.atomic import check_output_path
-from cgtrack_deploy.errors import MetadataError, OutputPathError, ValidationError
-from cgtrack_deploy.export import export_model, onnx_export
+from cgtrack_deploy.errors import InputError, MetadataError, OutputPathError, ValidationError
+from cgtrack_deploy.export import ExportSettings, export_model, onnx_export
 from cgtrack_deploy.export import validate as validation
 from cgtrack_deploy.metadata import ModelContract
 
@@ -155,6 +159,8 @@ def test_report_lists_node_counts_size_timings_and_parity(exported_sane_t):
     path, report = exported_sane_t
     assert report["file_bytes"] == path.stat().st_size
     assert {"export", "simplify", "validate", "total"} <= set(report["timings_s"])
+    # the pipeline's steps and the ONNX writer's own, in the order they ran
+    assert list(report["timings_s"]) == ["fuse", "export", "simplify", "check", "write", "validate", "total"]
     text = report.format()
     for needle in (
         "HardSwish",
@@ -287,4 +293,19 @@ def test_bad_arguments_are_refused_before_any_work(sane_t_model, tmp_path):
     ):
         with pytest.raises(ValueError, match=message):
             export_model(sane_t_model, tmp_path / "m.onnx", **kwargs)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_settings_are_checked_once_and_given_once(sane_t_model, tmp_path):
+    """ExportSettings is what both cgtrack-export and export_model check; a settings object and keyword options
+    together are refused, as is any change to it after the checks."""
+    with pytest.raises(InputError, match="--atol -1.0 must be positive"):
+        ExportSettings(atol=-1.0)
+    settings = ExportSettings(fmt="ONNX", precision="fp16")
+    assert settings.export_format.name == "onnx" and settings.tolerances == (5e-3, 0.5)
+    assert settings.output_name("t") == "cgtrack_t_fp16.onnx" and settings.int8 is None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        settings.opset = 18
+    with pytest.raises(InputError, match="give settings or the options opset, not both"):
+        export_model(sane_t_model, tmp_path / "m.onnx", settings, opset=18)
     assert list(tmp_path.iterdir()) == []

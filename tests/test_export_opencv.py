@@ -13,8 +13,11 @@ import math
 
 import cv2
 import numpy as np
-import onnx
 import pytest
+
+pytestmark = pytest.mark.torch
+onnx = pytest.importorskip("onnx")
+pytest.importorskip("torch")
 
 from cgtrack_deploy import synthetic
 from cgtrack_deploy.errors import ValidationError

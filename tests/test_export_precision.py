@@ -10,9 +10,12 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import onnx
 import onnxruntime as ort
 import pytest
+
+pytestmark = pytest.mark.torch
+onnx = pytest.importorskip("onnx")
+pytest.importorskip("torch")
 
 from cgtrack_deploy import selftest
 from cgtrack_deploy.errors import ValidationError

@@ -6,7 +6,9 @@ import warnings
 
 import numpy as np
 import pytest
-import torch
+
+pytestmark = pytest.mark.torch
+torch = pytest.importorskip("torch")
 
 from cgtrack_deploy.export import export_model
 from cgtrack_deploy.export import validate as validation

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 from collections import Counter
 
-import onnx
 import onnxruntime as ort
 import pytest
+
+pytestmark = pytest.mark.torch
+onnx = pytest.importorskip("onnx")
 
 from cgtrack_deploy.runtimes.ort_network import session_options
 

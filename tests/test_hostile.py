@@ -17,6 +17,9 @@ import cv2
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.torch
+pytest.importorskip("onnx")
+
 from cgtrack_deploy.cli_support import usable_cpus
 from cgtrack_deploy.errors import BoxError, MetadataError, SelfTestError
 from cgtrack_deploy.synthetic import make_clip

@@ -9,6 +9,9 @@ import threading
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.torch
+pytest.importorskip("onnx")
+
 from cgtrack_deploy.errors import SourceError
 from cgtrack_deploy.live import LiveTracker, parse_source
 from cgtrack_deploy.synthetic import make_clip

@@ -18,10 +18,10 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported earlier in this p
     os.environ["MAVLINK20"] = "1"
     mavutil.set_dialect("common")
 
-from cgtrack_deploy.errors import LinkError  # noqa: E402
-from cgtrack_deploy.live.mavlink_camera import open_mavlink_camera  # noqa: E402
-from cgtrack_deploy.live.mavlink_key import write_key_file  # noqa: E402
-from helpers.live import RecordingController as Controller  # noqa: E402
+from cgtrack_deploy.errors import LinkError
+from cgtrack_deploy.live.mavlink_camera import open_mavlink_camera
+from cgtrack_deploy.live.mavlink_key import write_key_file
+from helpers.live import RecordingController as Controller
 
 M = mavutil.mavlink
 WAIT_S = 5.0  # upper bound of every wait for a reply on loopback

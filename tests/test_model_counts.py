@@ -2,9 +2,12 @@
 
 import pytest
 
+pytestmark = pytest.mark.torch
+pytest.importorskip("torch")
+
+from cgtrack_deploy.export.paper import HEAD_COUNTS, MODEL_COUNTS, SPLITS
 from cgtrack_deploy.models import build_cgtrack
 from cgtrack_deploy.models.counts import count_macs, count_params
-from cgtrack_deploy.paper import HEAD_COUNTS, MODEL_COUNTS, SPLITS
 
 
 @pytest.mark.parametrize("config", sorted(MODEL_COUNTS), ids=lambda c: "-".join(map(str, c)))

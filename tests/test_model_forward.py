@@ -3,7 +3,9 @@
 import warnings
 
 import pytest
-import torch
+
+pytestmark = pytest.mark.torch
+torch = pytest.importorskip("torch")
 
 from cgtrack_deploy.config import get_variant
 from cgtrack_deploy.models import RandomWeightsWarning, build_cgtrack, fuse_model

@@ -8,9 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
-from cgtrack_deploy import calibration
+pytestmark = pytest.mark.torch
+pytest.importorskip("onnx")
+
 from cgtrack_deploy.config import get_variant
 from cgtrack_deploy.errors import SourceError
+from cgtrack_deploy.export import calibration
 from cgtrack_deploy.metadata import ModelContract
 from cgtrack_deploy.runtimes.ort_network import OrtNetwork
 from cgtrack_deploy.synthetic import synthetic_clip

@@ -10,14 +10,17 @@ find the fragile Conv by measurement, keep it alone in fp32, and pass.
 from __future__ import annotations
 
 import numpy as np
-import onnx
 import pytest
+
+pytestmark = pytest.mark.torch
+onnx = pytest.importorskip("onnx")
+pytest.importorskip("torch")
+
 from onnx import helper, numpy_helper
 
-from cgtrack_deploy import calibration
 from cgtrack_deploy.config import get_variant
 from cgtrack_deploy.evaluation.metrics import iou
-from cgtrack_deploy.export import precision_gate
+from cgtrack_deploy.export import calibration, precision_gate
 from cgtrack_deploy.export.int8_fallback import Int8Settings, quantise_gated, split_blocks
 from cgtrack_deploy.export.onnx_export import embed
 from cgtrack_deploy.export.precision_gate import ClipRun, GateSet, GateThresholds, compare

@@ -6,8 +6,11 @@ narrowed to 1x1 convs and Gemm, the grouped and spatial convs and the activation
 from __future__ import annotations
 
 import numpy as np
-import onnx
 import pytest
+
+pytestmark = pytest.mark.torch
+onnx = pytest.importorskip("onnx")
+
 from onnx import TensorProto, helper, numpy_helper
 
 from cgtrack_deploy.export.quantize import Quantiser, QuantOptions, node_kind

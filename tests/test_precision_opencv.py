@@ -12,7 +12,10 @@ import math
 import cv2
 import pytest
 
-from cgtrack_deploy import calibration
+pytestmark = pytest.mark.torch
+pytest.importorskip("torch")
+
+from cgtrack_deploy.export import calibration
 from cgtrack_deploy.export.formats import OPENCV_REDUCED_PRECISION
 from cgtrack_deploy.export.precision_gate import FollowingTracker
 from cgtrack_deploy.runtimes.ort_network import OrtNetwork, read_onnx_contract

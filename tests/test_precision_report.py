@@ -5,6 +5,11 @@ from __future__ import annotations
 import json
 import shutil
 
+import pytest
+
+pytestmark = pytest.mark.torch
+pytest.importorskip("onnx")
+
 from cgtrack_deploy.benchmarks.precision_report import main
 from helpers.cli import run_cli
 from helpers.red_model import build_red_detector

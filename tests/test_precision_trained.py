@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import onnx
 import pytest
+
+onnx = pytest.importorskip("onnx")
 
 from cgtrack_deploy.export.precision_gate import GateThresholds, follow_clips, gate_clips, track_clips
 from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
@@ -18,9 +19,12 @@ from cgtrack_deploy.tracker import Tracker
 from helpers.int8_graph import int8_nodes
 
 TRAINED = Path(__file__).resolve().parents[2] / "shared/models/cgtrack_t_synth.pth"
-pytestmark = pytest.mark.skipif(
-    not TRAINED.is_file(), reason=f"{TRAINED} is missing: make it with `bash scripts/train_demo.sh`"
-)
+pytestmark = [
+    pytest.mark.torch,
+    pytest.mark.skipif(
+        not TRAINED.is_file(), reason=f"{TRAINED} is missing: make it with `bash scripts/train_demo.sh`"
+    ),
+]
 CLIPS, FRAMES = 3, 30
 
 

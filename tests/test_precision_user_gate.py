@@ -9,9 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
-from cgtrack_deploy import calibration
+pytestmark = pytest.mark.torch
+pytest.importorskip("onnx")
+
 from cgtrack_deploy.errors import SourceError
-from cgtrack_deploy.export import user_gate
+from cgtrack_deploy.export import calibration, user_gate
 from cgtrack_deploy.runtimes.ort_network import OrtNetwork
 from cgtrack_deploy.synthetic import synthetic_clip
 from cgtrack_deploy.tracker import Tracker

@@ -15,9 +15,12 @@ import pytest
 from cgtrack_deploy.evaluation.metrics import iou
 from cgtrack_deploy.reacquire import (
     DEFAULT_POLICY,
+    PROBE_MEMORY,
+    ProbeSpots,
     ReacquirePolicy,
     TileSchedule,
     appearance,
+    appearance_map,
     resolve_policy,
     search_tiles,
     similarity,
@@ -79,6 +82,8 @@ def red_run(red_onnx, red_exit):
         ("overlap", 1.0, r"overlap=1.0: must be a number in \[0, 1\)"),
         ("min_similarity", 2, r"min_similarity=2: must be a number in \[-1, 1\]"),
         ("identity_floor", -1.5, r"identity_floor=-1.5: must be a number in \[-1, 1\]"),
+        ("probes_per_frame", 3, r"probes_per_frame=3: must be an integer in \[0, crops_per_frame\]"),
+        ("probes_per_frame", -1, r"probes_per_frame=-1: must be an integer in \[0, crops_per_frame\]"),
     ],
 )
 def test_bad_policy_values_are_one_line_errors(field, value, message):
@@ -363,9 +368,11 @@ TRAINED = Path(__file__).resolve().parents[2] / "shared/models/cgtrack_t_synth.p
 
 
 @pytest.mark.slow
+@pytest.mark.torch
 @pytest.mark.skipif(not TRAINED.is_file(), reason=f"{TRAINED} is missing: make it with `bash scripts/train_demo.sh`")
 def test_trained_model_reacquires_where_the_paper_tracker_does_not(tmp_path):
     """One held-out exit clip (seed 3,200,000: neither training, calibration nor the report's measurement uses it)."""
+    pytest.importorskip("torch")
     from cgtrack_deploy.export import export_model
     from cgtrack_deploy.models import build_cgtrack
 
@@ -389,3 +396,93 @@ def test_trained_model_reacquires_where_the_paper_tracker_does_not(tmp_path):
     published_absent = (runs["reacquire"]["state"] == "tracking") & clip.absent[1:stop]
     assert published_absent.sum() <= DEFAULT_POLICY.lost_after - 1
     assert runs["reacquire"]["calls"].max() == DEFAULT_POLICY.crops_per_frame
+
+
+# --- appearance-guided probes ---------------------------------------------------------------------------------
+def test_appearance_map_is_similarity_at_every_box_of_the_size():
+    clip = exit_clip(300, seed=12, kind="distractor")
+    first = clip.frame(0)
+    reference = appearance(first, tuple(clip.gt[0]))
+    w, h = clip.gt[0][2:]
+    scores, step_x, step_y = appearance_map(reference, first, (w, h))
+    assert (step_x, step_y) == (w / 8, h / 8)
+    i, j = np.unravel_index(np.argmax(scores), scores.shape)
+    assert iou((j * step_x, i * step_y, w, h), clip.gt[0])[0] > 0.8 and scores.max() > 0.6  # the target itself
+    rng = np.random.default_rng(0)
+    for i, j in zip(rng.integers(0, scores.shape[0], 20), rng.integers(0, scores.shape[1], 20)):
+        box = (j * step_x, i * step_y, w, h)
+        direct = appearance(first, box)
+        if direct is not None:  # the map's one resampling of the frame against appearance()'s own of the box
+            assert abs(scores[i, j] - float(np.dot(reference, direct))) < 0.2
+    assert appearance_map(None, first, (w, h)) is None
+    assert appearance_map(reference, first[:40, :40], (w, h)) is None  # under 8 boxes of that size
+
+
+def test_probe_spots_skip_a_failed_spot_for_a_while():
+    clip = exit_clip(300, seed=12, kind="distractor")
+    frame = clip.frame(0)
+    reference = appearance(frame, tuple(clip.gt[0]))
+    size = tuple(clip.gt[0][2:])
+    spots = ProbeSpots(reference, 0.3)
+    first = spots.best(frame, size, 1)
+    assert len(first) == 1 and iou(first[0], clip.gt[0])[0] > 0.6
+    spots.failed(first[0])
+    for _ in range(PROBE_MEMORY):
+        later = spots.best(frame, size, 1)
+        assert not later or iou(later[0], clip.gt[0])[0] < 0.1  # skipped
+    assert iou(spots.best(frame, size, 1)[0], clip.gt[0])[0] > 0.6  # then looked at again
+    assert ProbeSpots(reference, 1.0).best(frame, size, 2) == []  # nothing reaches a similarity of 1
+    assert ProbeSpots(None, 0.3).best(frame, size, 2) == []  # no appearance to look for
+
+
+GONE, RETURN = 60, 110
+
+
+def return_clip(n_frames=150):
+    """(frames, target boxes, NaN where out of view): the target (band "h") glides left out of the frame; at RETURN
+    it comes back at the far corner of the frame, while a look-alike (band "v"), the same red blob to the red
+    detector, sits in the middle all along."""
+    rng = np.random.default_rng(7)
+    background = rng.integers(80, 140, (360, 640, 3), dtype=np.uint8)
+    target, lookalike = _red_square("h"), _red_square("v")
+    frames, boxes = [], np.full((n_frames, 4), np.nan)
+    for t in range(n_frames):
+        frame = background.copy()
+        frame[20 : 20 + SIDE, 300 : 300 + SIDE] = lookalike
+        if t < GONE:
+            x = 280 - 5 * t
+            boxes[t] = (max(0, x), 200, min(SIDE, SIDE + x), SIDE)
+            if x > -SIDE:
+                frame[200 : 200 + SIDE, max(0, x) : x + SIDE] = target[:, max(0, -x) :]
+        elif t >= RETURN:
+            boxes[t] = (580, 300, SIDE, SIDE)
+            frame[300 : 300 + SIDE, 580 : 580 + SIDE] = target
+        frames.append(frame)
+    return frames, boxes
+
+
+def test_probes_find_a_returning_target_before_the_sweep_and_not_the_look_alike(red_onnx):
+    frames, boxes = return_clip()
+    delays = {}
+    for probes in (1, 0):
+        policy = ReacquirePolicy(3, 0.5, 2, 2, min_similarity=0.8, identity_floor=0.8, probes_per_frame=probes)
+        spy = SpyNetwork(OrtNetwork(red_onnx, threads=1))
+        tracker = Tracker(spy, reacquire=policy)
+        tracker.initialize(frames[0], boxes[0])
+        states, tracked, calls = [], [], []
+        for frame in frames[1:]:
+            before = len(spy.templates)
+            box, _ = tracker.track(frame)
+            states.append(tracker.state)
+            tracked.append(box)
+            calls.append(len(spy.templates) - before)
+        states, tracked = np.array(["tracking", *states]), np.array([boxes[0], *tracked])
+        assert max(calls) <= policy.crops_per_frame
+        # LOST on the lost_after-th low frame; the look-alike, probed or swept, is never taken
+        assert (states[GONE + policy.lost_after - 1 : RETURN] == "lost").all()
+        back = np.flatnonzero(states[RETURN:] == "tracking")
+        assert len(back), f"probes_per_frame={probes}: never re-acquired"
+        delays[probes] = int(back[0])
+        assert iou(tracked[RETURN + delays[probes] :], boxes[RETURN + delays[probes] :]).min() > 0.5
+    assert delays[1] <= policy.confirm_frames  # found on the frame it is back, confirmed on the next
+    assert delays[1] < delays[0], delays  # the sweep, started at the left border, reaches the corner later

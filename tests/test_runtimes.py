@@ -77,10 +77,12 @@ def test_onnxruntime_network_interface(red_onnx):
     assert info["runtime"] == "onnxruntime" and info["threads"] == 1 and info["precision"] == "fp32"
 
 
+@pytest.mark.torch
 @pytest.mark.parametrize("layout", ["default", "opencv"])
 def test_openvino_runs_the_same_file_as_onnxruntime(tmp_path, layout):
     """Roles come out right under both runtimes for both layouts (the opencv layout orders outputs by name)."""
     pytest.importorskip("openvino")
+    pytest.importorskip("onnx")
     from helpers.red_model import build_red_detector
 
     path = tmp_path / f"red_{layout}.onnx"

@@ -3,8 +3,10 @@
 import json
 
 import numpy as np
-import onnx
 import pytest
+
+pytestmark = pytest.mark.torch
+onnx = pytest.importorskip("onnx")
 
 from cgtrack_deploy.config import get_variant
 from cgtrack_deploy.errors import (

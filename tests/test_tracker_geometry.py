@@ -5,6 +5,10 @@ red target is in the search crop, so any geometry error in the tracker shows up 
 """
 
 import numpy as np
+import pytest
+
+pytestmark = pytest.mark.torch
+pytest.importorskip("onnx")
 
 from cgtrack_deploy.synthetic import make_clip
 from cgtrack_deploy.tracker import Tracker

@@ -14,6 +14,9 @@ windowed-score gap met (the margin that agreement had) and how often the box tou
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.torch
+pytest.importorskip("torch")
+
 from cgtrack_deploy import processing
 from cgtrack_deploy.export import torch_network
 from cgtrack_deploy.synthetic import make_clip

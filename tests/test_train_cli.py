@@ -5,6 +5,9 @@ import os
 
 import pytest
 
+pytestmark = pytest.mark.torch
+pytest.importorskip("torch")
+
 from cgtrack_deploy.training.synthetic_source import HELD_OUT_SEED
 from helpers.training import restore_torch_threads, run_train  # noqa: F401 (an autouse fixture)
 
@@ -77,6 +80,64 @@ def test_bad_options_are_one_line_errors(tmp_path, args, message):
     assert message in result.output and "Traceback" not in result.output
 
 
+@pytest.mark.parametrize(
+    "args, code, message",
+    [
+        (["--output", "{tmp}/o"], 2, "no training data: give --got10k"),
+        (["--synthetic", "1", "--max-minutes", "-1", "--output", "{tmp}/o"], 1, "max_minutes=-1.0: must be >= 0"),
+        (["evaluate"], 1, "give exactly one of --weights PATH or --random"),
+    ],
+)
+def test_errors_are_one_line_naming_the_program(tmp_path, args, code, message):
+    """As every cgtrack-* command: `cgtrack-train: error: ...` alone on stderr, exit 2 for usage, 1 for a setting."""
+    result = run_train([a.format(tmp=tmp_path) for a in args])
+    assert result.exit_code == code, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("cgtrack-train: error: ") and message in lines[0], lines
+
+
+def test_a_diverging_loss_is_a_one_line_error(tmp_path, monkeypatch):
+    import torch
+
+    from cgtrack_deploy.config import Variant
+    from cgtrack_deploy.models.cgtrack import CGTrack
+    from cgtrack_deploy.training import engine
+
+    def nan_model(cfg):
+        model = CGTrack(Variant("mini", "test", (32, 64, 96), 16, (2, 2, 2), (1, 1, 1), 0.0))
+        with torch.no_grad():
+            model.head.branches["score"][-1].bias.fill_(float("nan"))
+        return model
+
+    monkeypatch.setattr(engine, "build_model", nan_model)
+    result = run_train(TINY + ["--output", str(tmp_path / "nan")])
+    assert result.exit_code == 1, result.output
+    assert result.stderr.strip().splitlines()[-1] == "cgtrack-train: error: loss became nan at epoch 1, step 1"
+    assert not (tmp_path / "nan" / "model.pth").exists() and "Traceback" not in result.output
+
+
+def test_sigterm_during_training_exits_143_and_leaves_no_temporary_file(tmp_path):
+    """One step per epoch, so a checkpoint is being written about as often as a step is taken."""
+    import signal
+    import time
+
+    from helpers.hostile import hidden_files, start_cli
+
+    out = tmp_path / "run"
+    args = TINY + ["--epochs", "100000", "--samples-per-epoch", "1", "--batch-size", "1", "--output", out]
+    process = start_cli("cgtrack_deploy.training.cli", args)
+    deadline = time.monotonic() + 120
+    while not (out / "checkpoint.pth").exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert (out / "checkpoint.pth").exists(), "training did not write its first checkpoint"
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 143, stderr
+    assert stderr.strip().splitlines()[-1] == "cgtrack-train: error: terminated (SIGTERM)"
+    assert "Traceback" not in stderr and hidden_files(tmp_path) == []
+    assert not (out / "model.pth").exists()
+
+
 def test_evaluate_needs_exactly_one_weights_source():
     result = run_train(["evaluate"])
     assert result.exit_code != 0 and "exactly one of --weights" in result.output
@@ -90,7 +151,7 @@ def test_torchrun_two_cpu_processes_stop_together(tmp_path):
     import subprocess
     import sys
 
-    from cgtrack_deploy.training.engine import load_training_state
+    from cgtrack_deploy.training.run_state import load_training_state
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -126,7 +187,9 @@ def test_torchrun_two_cpu_processes_stop_together(tmp_path):
     ]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert result.returncode != 0
-    assert "error: time limit --max-minutes 1e-05 reached after 1 of 2 steps" in result.stderr, result.stderr[-2000:]
+    assert "cgtrack-train: error: time limit --max-minutes 1e-05 reached after 1 of 2 steps" in result.stderr, (
+        result.stderr[-2000:]
+    )
     state = load_training_state(str(out / "checkpoint.pth"))
     assert state["position"] == {"epoch": 0, "step": 1}
     assert not (out / "model.pth").exists()

@@ -5,10 +5,13 @@ import json
 from dataclasses import fields
 
 import pytest
-import torch
 
-from cgtrack_deploy.training.cli import main
-from cgtrack_deploy.training.engine import build_model, load_training_state
+pytestmark = pytest.mark.torch
+torch = pytest.importorskip("torch")
+
+from cgtrack_deploy.training.cli import command
+from cgtrack_deploy.training.engine import build_model
+from cgtrack_deploy.training.run_state import load_training_state
 from cgtrack_deploy.training.train_config import TrainConfig
 from helpers.training import restore_torch_threads, run_train  # noqa: F401 (an autouse fixture)
 
@@ -72,7 +75,7 @@ def test_time_limit_fails_loudly_and_resumes_to_the_same_weights(reference, tmp_
     (tmp_path / "model.pth").write_bytes(b"weights of an earlier run")
     limited = run_train(ARGS + ["--output", str(tmp_path), "--max-minutes", "1e-6"])  # over after the first step
     assert limited.exit_code == 1
-    errors = [line for line in limited.stderr.splitlines() if line.startswith("error:")]
+    errors = [line for line in limited.stderr.splitlines() if line.startswith("cgtrack-train: error:")]
     assert len(errors) == 1 and "Traceback" not in limited.output
     assert "--max-minutes 1e-06" in errors[0] and f"after 1 of {STEPS} steps" in errors[0]
     assert f"--resume {tmp_path / 'checkpoint.pth'}" in errors[0]
@@ -92,6 +95,6 @@ def test_negative_time_limit_is_refused(tmp_path):
 
 def test_cli_defaults_are_the_train_config_defaults():
     recipe = {f.name: getattr(TrainConfig(), f.name) for f in fields(TrainConfig)}
-    options = {p.name: p.default for p in main.params if p.name in recipe and p.name != "output"}  # per variant
+    options = {p.name: p.default for p in command.params if p.name in recipe and p.name != "output"}  # per variant
     assert len(options) >= 15  # every recipe option (lr, weight decay, batch, epochs, ...) is covered
     assert options == {name: recipe[name] for name in options}

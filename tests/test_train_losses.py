@@ -3,7 +3,9 @@
 import math
 
 import pytest
-import torch
+
+pytestmark = pytest.mark.torch
+torch = pytest.importorskip("torch")
 
 from cgtrack_deploy.training.losses import decode_at_cells, focal_loss, giou, tracking_loss
 from cgtrack_deploy.training.targets import center_cells, gaussian_heatmap, gaussian_radius

@@ -1,7 +1,9 @@
 """Overfit check: on one fixed batch the training loss falls by at least half within a few dozen steps."""
 
 import pytest
-import torch
+
+pytestmark = pytest.mark.torch
+torch = pytest.importorskip("torch")
 
 from cgtrack_deploy.config import Variant
 from cgtrack_deploy.models.cgtrack import CGTrack

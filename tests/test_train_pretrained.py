@@ -3,7 +3,9 @@
 import warnings
 
 import pytest
-import torch
+
+pytestmark = pytest.mark.torch
+torch = pytest.importorskip("torch")
 
 from cgtrack_deploy.errors import CheckpointError
 from cgtrack_deploy.models import build_cgtrack

@@ -3,12 +3,15 @@
 import os
 
 import pytest
-import torch
+
+pytestmark = pytest.mark.torch
+torch = pytest.importorskip("torch")
 
 from cgtrack_deploy.config import Variant
 from cgtrack_deploy.errors import CheckpointError, DatasetError
 from cgtrack_deploy.models.cgtrack import CGTrack
-from cgtrack_deploy.training.engine import CHECKPOINT_NAME, load_training_state, train
+from cgtrack_deploy.training.engine import train
+from cgtrack_deploy.training.run_state import CHECKPOINT_NAME, load_training_state
 from cgtrack_deploy.training.train_config import TrainConfig
 from helpers.training import restore_torch_threads  # noqa: F401 (an autouse fixture)
 

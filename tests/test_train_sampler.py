@@ -2,7 +2,9 @@
 
 import numpy as np
 import pytest
-import torch
+
+pytestmark = pytest.mark.torch
+torch = pytest.importorskip("torch")
 
 from cgtrack_deploy.config import Tracking
 from cgtrack_deploy.sequence import Sequence

@@ -8,6 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.torch
+pytest.importorskip("torch")
+
 from cgtrack_deploy.config import VARIANTS, Tracking
 
 WIDE = Tracking(template_size=192, search_size=384)

@@ -1,12 +1,15 @@
-"""How every cgtrack-* command ends: one line on stderr naming the problem and a non-zero exit, never a traceback.
+"""How every cgtrack-* command ends: an expected error is one line on stderr and a non-zero exit; a bug keeps
+its traceback.
 
     def main(argv=None):
         run_command(command, "cgtrack-track", argv)
 
-Usage errors exit 2, the toolkit's errors (CGTrackError, ValueError from argument checks, OSError such as a
-full disk) exit 1, Ctrl-C exits 130 and SIGTERM 143. SIGTERM is turned into an exception so that every
-`finally` runs and no temporary file is left behind, exactly as for Ctrl-C (worker processes install the same
-handler with `raise_on_sigterm`). Warnings are one line too: `warn(prog, message)`.
+Usage errors exit 2; the toolkit's errors (CGTrackError, which bad arguments raise as InputError) and OSError
+(a full disk, a missing file) exit 1; Ctrl-C exits 130 and SIGTERM 143. Any other exception is a bug: its
+traceback is printed and the exit is 1. With CGTRACK_DEBUG=1 an expected error shows its traceback too. SIGTERM
+is turned into an exception so that every `finally` runs and no temporary file is left behind, exactly as for
+Ctrl-C (worker processes install the same handler with `raise_on_sigterm`). Warnings are one line too:
+`warn(prog, message)`.
 """
 
 from __future__ import annotations
@@ -14,11 +17,14 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import traceback
 from typing import NoReturn, Optional, Sequence
 
 import click
 
 from .errors import CGTrackError
+
+DEBUG_ENV = "CGTRACK_DEBUG"  # "1": expected errors show their traceback above their one line
 
 
 class Terminated(BaseException):
@@ -87,11 +93,19 @@ def run_command(command: click.Command, prog: str, argv: Optional[Sequence[str]]
     except Terminated:
         fail(prog, "terminated (SIGTERM)", 143)
     except CGTrackError as e:
+        _show_traceback_if_debugging()
         fail(prog, str(e), 1)
     except OSError as e:
+        _show_traceback_if_debugging()
         fail(prog, os_error_text(e), 1)
-    except ValueError as e:
-        fail(prog, str(e), 1)
+    except Exception:
+        traceback.print_exc()
+        fail(prog, "internal error (the traceback above is a bug)", 1)
     finally:
         signal.signal(signal.SIGTERM, previous)
     sys.exit(result if isinstance(result, int) else 0)
+
+
+def _show_traceback_if_debugging() -> None:
+    if os.environ.get(DEBUG_ENV) == "1":
+        traceback.print_exc()

@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Dict, List, Tuple
 
+from .errors import InputError
+
 
 @dataclass(frozen=True)
 class Tracking:
@@ -75,7 +77,7 @@ def get_variant(name: str) -> Variant:
     """Look a variant up by name (t, s, b; case-insensitive; 'cgtrack-t' also accepted)."""
     key = str(name).lower().removeprefix("cgtrack-").removeprefix("cgtrack_")
     if key not in VARIANTS:
-        raise ValueError(f"unknown variant {name!r}: choose one of {', '.join(VARIANTS)}")
+        raise InputError(f"unknown variant {name!r}: choose one of {', '.join(VARIANTS)}")
     return VARIANTS[key]
 
 

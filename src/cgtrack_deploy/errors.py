@@ -5,6 +5,10 @@ class CGTrackError(Exception):
     """Base class of every error this toolkit raises on purpose."""
 
 
+class InputError(CGTrackError, ValueError):
+    """An argument or setting is out of range or not one of its choices (a count below 1, an unknown name)."""
+
+
 class ModelFileError(CGTrackError):
     """A model file is missing, unreadable, truncated or not the expected format."""
 

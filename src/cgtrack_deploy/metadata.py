@@ -20,6 +20,7 @@ from typing import Any, Callable, Dict, List, Optional
 from . import __version__
 from .config import INPUT_NAMES, OUTPUT_ACTIVATIONS, OUTPUT_CHANNELS, OUTPUT_NAMES, OUTPUT_ROLES, VARIANTS, Variant
 from .errors import MetadataError
+from .selftest import check_spec
 
 SCHEMA_VERSION = 2
 KEY_PREFIX = "cgtrack."
@@ -384,8 +385,6 @@ def _variant(v, bad):
 def _self_test(v, bad):
     if v is None:
         return
-    from .selftest import check_spec
-
     problem = check_spec(v)
     if problem:
         bad(v, problem)

@@ -18,7 +18,7 @@ from typing import Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
-from .errors import BoxError
+from .errors import BoxError, InputError
 
 CHANNEL_ORDERS = ("RGB", "BGR")
 MAX_CROP_SIDE = 2**31 - 1  # OpenCV addresses pixels with 32-bit ints
@@ -40,8 +40,21 @@ def check_box(box_xywh: Sequence[float], what: str = "box") -> Tuple[float, floa
     if not all(math.isfinite(v) for v in values):
         raise BoxError(f"{what} {values!r} has non-finite values")
     if values[2] <= 0 or values[3] <= 0:
-        raise BoxError(f"{what} {values!r} has zero or negative size (w={values[2]}, h={values[3]})")
+        raise BoxError(
+            f"{what} {values!r} has zero or negative size (w={values[2]}, h={values[3]}), expected w > 0 and h > 0"
+        )
     return values
+
+
+def parse_box(text: str, what: str = "box") -> Tuple[float, float, float, float]:
+    """The box written as "x,y,w,h" (spaces allowed), checked as check_box checks it; BoxError naming the fault."""
+    try:
+        values = [float(part) for part in str(text).split(",")]
+    except ValueError:
+        raise BoxError(f"{what} {text!r} is not four comma-separated numbers x,y,w,h") from None
+    if len(values) != 4:
+        raise BoxError(f"{what} {text!r} has {len(values)} values, expected 4 (x,y,w,h)")
+    return check_box(values, what)
 
 
 def crop_side(box_xywh: Sequence[float], factor: float) -> int:
@@ -114,7 +127,7 @@ def _normalize_luts(mean: Tuple[float, ...], std: Tuple[float, ...]) -> np.ndarr
 
 def check_channel_order(order: str, what: str = "channel_order") -> str:
     if order not in CHANNEL_ORDERS:
-        raise ValueError(f"{what}={order!r}: must be 'RGB' or 'BGR'")
+        raise InputError(f"{what}={order!r}: must be 'RGB' or 'BGR'")
     return order
 
 

@@ -12,6 +12,14 @@ initial box is under ``identity_floor`` counts as a low frame too, so a track th
 scoring as high as the target becomes LOST after ``lost_after`` frames. Torch-free; the network calls go through
 the tracker's own crop / decode / map-back path.
 
+Where to look first: each LOST frame, before any network call, the initial box's appearance is correlated with the
+whole frame at the target's scale (``appearance_map``, the same measure as similarity(), a few resizes and one
+template match). Up to ``probes_per_frame`` of the frame's calls go to crops centred on the best such spots whose
+correlation reaches ``min_similarity`` (a spot under it could not pass the appearance test anyway), the rest to the
+tile sweep; a probed spot that yields no candidate is skipped for PROBE_MEMORY frames. A returning target is then
+found in the frames it takes to come into view, not in the frames a sweep takes to reach it, and a look-alike,
+unlike the target in appearance, is not probed at all.
+
 Why an appearance test: CGTrack's score says "a target-like object is here", not "this target": a second object
 of the same kind scores as high as the target (measured in docs/reacquire.md). The test is the normalised
 cross-correlation of the candidate box and the initial box, both resampled to APPEARANCE_SIZE pixels a side, best
@@ -29,6 +37,7 @@ from typing import Callable, Deque, List, Optional, Tuple, Union
 import cv2
 import numpy as np
 
+from .errors import InputError
 from .processing import crop_side
 
 Box = Tuple[float, float, float, float]
@@ -39,6 +48,9 @@ TRACKING, LOST = "tracking", "lost"
 APPEARANCE_SIZE = 8
 SHIFT = 0.125
 SIZE_MEMORY = 15  # confident frames whose box sizes give the scale searched at
+PROBE_MEMORY = 15  # searching frames a probed spot that gave no candidate is skipped (half a second at 30 fps)
+# sizes, relative to the target's last scale, at which the appearance is looked for (its scale drifts while away)
+PROBE_SCALES = tuple(1.12**k for k in (-2, -1, 0, 1, 2))
 
 
 @dataclass(frozen=True)
@@ -55,20 +67,26 @@ class ReacquirePolicy:
     min_similarity: float = 0.3  # similarity() to the initial box a candidate needs (-1: no appearance test)
     # similarity() to the initial box under which a TRACKING frame counts as low, like a low score (-1: off)
     identity_floor: float = 0.15
+    # of the crops_per_frame calls of a LOST frame, how many go to the spots that look most like the initial box
+    # (0: the tile sweep alone)
+    probes_per_frame: int = 1
 
     def __post_init__(self):
         for name in ("lost_after", "confirm_frames", "crops_per_frame"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"ReacquirePolicy {name}={value!r}: must be an integer >= 1")
+                raise InputError(f"ReacquirePolicy {name}={value!r}: must be an integer >= 1")
+        probes = self.probes_per_frame
+        if isinstance(probes, bool) or not isinstance(probes, int) or not 0 <= probes <= self.crops_per_frame:
+            raise InputError(f"ReacquirePolicy probes_per_frame={probes!r}: must be an integer in [0, crops_per_frame]")
         if not (isinstance(self.threshold, (int, float)) and 0 < self.threshold <= 1):
-            raise ValueError(f"ReacquirePolicy threshold={self.threshold!r}: must be a number in (0, 1]")
+            raise InputError(f"ReacquirePolicy threshold={self.threshold!r}: must be a number in (0, 1]")
         if not (isinstance(self.overlap, (int, float)) and 0 <= self.overlap < 1):
-            raise ValueError(f"ReacquirePolicy overlap={self.overlap!r}: must be a number in [0, 1)")
+            raise InputError(f"ReacquirePolicy overlap={self.overlap!r}: must be a number in [0, 1)")
         for name in ("min_similarity", "identity_floor"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not -1 <= value <= 1:
-                raise ValueError(f"ReacquirePolicy {name}={value!r}: must be a number in [-1, 1]")
+                raise InputError(f"ReacquirePolicy {name}={value!r}: must be a number in [-1, 1]")
 
 
 DEFAULT_POLICY = ReacquirePolicy()
@@ -113,6 +131,100 @@ def similarity(reference: Optional[np.ndarray], frame: np.ndarray, box: Box) -> 
             if found is not None:
                 best = max(best, float(np.dot(reference, found)))
     return best
+
+
+def appearance_map(
+    reference: Optional[np.ndarray], frame: np.ndarray, size: Tuple[float, float]
+) -> Optional[Tuple[np.ndarray, float, float]]:
+    """similarity()'s correlation (without its shifts) of the reference appearance with every box of `size` in the
+    frame, on a grid of 1/APPEARANCE_SIZE of the box: (map, step_x, step_y), the box of map cell (i, j) being
+    (j * step_x, i * step_y, *size). None without a reference or when the frame is under APPEARANCE_SIZE boxes.
+
+    The frame is resampled once so that a box becomes APPEARANCE_SIZE pixels a side; the correlation with the
+    zero-mean unit-norm reference is then one template match, normalised by each window's own spread.
+    """
+    if reference is None:
+        return None
+    w, h = size
+    step_x, step_y = w / APPEARANCE_SIZE, h / APPEARANCE_SIZE
+    cols, rows = int(frame.shape[1] / step_x), int(frame.shape[0] / step_y)
+    if cols < APPEARANCE_SIZE or rows < APPEARANCE_SIZE:
+        return None
+    small = cv2.resize(frame, (cols, rows), interpolation=cv2.INTER_AREA).astype(np.float32)
+    if small.ndim == 2:
+        small = small[:, :, None]
+    channels = small.shape[2]
+    if reference.size != APPEARANCE_SIZE * APPEARANCE_SIZE * channels:
+        return None
+    template = reference.reshape(APPEARANCE_SIZE, APPEARANCE_SIZE, channels).astype(np.float32)
+    # sum over a window of (pixel - window mean) x reference = sum of pixel x reference (the reference has zero mean)
+    dot = cv2.matchTemplate(small, template, cv2.TM_CCORR)
+    ones = np.ones((APPEARANCE_SIZE, APPEARANCE_SIZE, channels), np.float32)
+    total = cv2.matchTemplate(small, ones, cv2.TM_CCORR)
+    squares = cv2.matchTemplate(small * small, ones, cv2.TM_CCORR)
+    spread = squares - total * total / ones.size
+    scores = np.where(spread > 1e-3, dot / np.sqrt(np.maximum(spread, 1e-3)), -1.0)
+    return scores, step_x, step_y
+
+
+class ProbeSpots:
+    """Where the appearance says to look: the best appearance_map() spots over PROBE_SCALES x the target's scale,
+    a spot probed without a candidate skipped for PROBE_MEMORY searching frames."""
+
+    def __init__(self, reference: Optional[np.ndarray], min_similarity: float):
+        self.reference = reference
+        self.min_similarity = min_similarity
+        self._skipped: List[Tuple[Box, int]] = []  # (box, searching frame up to which it is skipped)
+        self.frame = 0
+
+    def best(self, frame: np.ndarray, size: Tuple[float, float], n: int) -> List[Box]:
+        """Up to n boxes, best correlation first, each reaching min_similarity, none centred within one box size
+        of another or of a skipped spot."""
+        self.frame += 1
+        self._skipped = [spot for spot in self._skipped if spot[1] >= self.frame]
+        if n < 1 or self.reference is None:
+            return []
+        spots: List[Tuple[float, Box]] = []
+        for scale in PROBE_SCALES:
+            scaled = (scale * size[0], scale * size[1])
+            found = appearance_map(self.reference, frame, scaled)
+            if found is not None:
+                scores, step_x, step_y = found
+                spots += _peaks(scores, step_x, step_y, scaled, n, self.min_similarity)
+        spots.sort(key=lambda spot: -spot[0])
+        chosen: List[Box] = []
+        for _, box in spots:
+            if len(chosen) == n:
+                break
+            if not any(_near(box, other) for other in chosen + [b for b, _ in self._skipped]):
+                chosen.append(box)
+        return chosen
+
+    def failed(self, box: Box) -> None:
+        self._skipped.append((box, self.frame + PROBE_MEMORY))
+
+
+def _peaks(scores: np.ndarray, step_x: float, step_y: float, size, n: int, floor: float) -> List[Tuple[float, Box]]:
+    """The n best cells of one appearance map reaching `floor`, none within one box size of another (n + a few, so
+    that skipped spots still leave n)."""
+    scores = scores.copy()
+    out: List[Tuple[float, Box]] = []
+    reach = APPEARANCE_SIZE  # one box size, in map cells
+    while len(out) < n + 4:
+        i, j = np.unravel_index(int(np.argmax(scores)), scores.shape)
+        value = float(scores[i, j])
+        if value < floor:
+            break
+        out.append((value, (float(j * step_x), float(i * step_y), float(size[0]), float(size[1]))))
+        scores[max(0, i - reach + 1) : i + reach, max(0, j - reach + 1) : j + reach] = -1.0
+    return out
+
+
+def _near(a: Box, b: Box) -> bool:
+    """Centres within one box size (the larger of the two) on both axes."""
+    return abs((a[0] + 0.5 * a[2]) - (b[0] + 0.5 * b[2])) < max(a[2], b[2]) and abs(
+        (a[1] + 0.5 * a[3]) - (b[1] + 0.5 * b[3])
+    ) < max(a[3], b[3])
 
 
 def search_tiles(anchor: Box, factor: float, height: int, width: int, overlap: float) -> List[Tuple[int, Box]]:
@@ -179,6 +291,7 @@ class Reacquirer:
         self.last_similarity: Optional[float] = None  # identity check of the last TRACKING frame passing the score
         self._low = 0  # consecutive low frames
         self._schedule: Optional[TileSchedule] = None
+        self._probes: Optional[ProbeSpots] = None
         self._candidate: Optional[Box] = None
         self._confirmed = 0
 
@@ -224,11 +337,14 @@ class Reacquirer:
         anchor = (x + 0.5 * (w - sw), y + 0.5 * (h - sh), sw, sh)
         tiles = search_tiles(anchor, self.search_factor, height, width, self.policy.overlap)
         self._schedule = TileSchedule(tiles)
+        self._probes = ProbeSpots(
+            self.reference if self.policy.min_similarity > -1 else None, self.policy.min_similarity
+        )
         self._candidate, self._confirmed = None, 0
         return self.last_confident, score
 
     def _search(self, frame: np.ndarray, locate: Locate) -> Tuple[Box, float]:
-        assert self._schedule is not None, "LOST always has a schedule"
+        assert self._schedule is not None and self._probes is not None, "LOST always has a schedule and probes"
         policy, best = self.policy, -math.inf
         if self._candidate is not None:
             found, score = self._call(locate, self._candidate, True)
@@ -240,6 +356,18 @@ class Reacquirer:
                 return self.last_confident, score
             self._candidate, self._confirmed = None, 0
         proposals = []
+        # a probe is centred on where the target may be: decoded with the window, as a tracked crop, so that a
+        # look-alike elsewhere in the crop does not take the peak
+        spots = self._probes.best(
+            frame, self.last_size, min(policy.probes_per_frame, policy.crops_per_frame - self.calls)
+        )
+        for spot in spots:
+            found, score = self._call(locate, spot, True)
+            best = max(best, score)
+            if self._passes(frame, found, score):
+                proposals.append((score, found))
+            else:
+                self._probes.failed(spot)
         for tile in self._schedule.take(policy.crops_per_frame - self.calls):
             found, score = self._call(locate, tile, False)
             best = max(best, score)
@@ -269,5 +397,5 @@ class Reacquirer:
         self.state = TRACKING
         self._low = 0
         self._confident(box)
-        self._schedule, self._candidate, self._confirmed = None, None, 0
+        self._schedule, self._probes, self._candidate, self._confirmed = None, None, None, 0
         return box, score

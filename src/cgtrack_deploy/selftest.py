@@ -14,12 +14,11 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from typing import Any, Dict, List, Optional
+from typing import Any, Collection, Dict, List, Optional, Protocol, Sequence, Tuple
 
 import numpy as np
 
-from .errors import SelfTestError
-from .runtimes.registry import DEFAULT_RUNTIME
+from .errors import NetworkOutputError, SelfTestError
 
 SPEC_VERSION = 1
 FRAME_SIZE = (240, 320)  # height, width
@@ -41,6 +40,18 @@ TOLERANCES = {
 }
 
 
+class SelfTestTracker(Protocol):
+    """What the self-test drives: a fresh tracker (tracker.Tracker) over the network of the file under test."""
+
+    contract: Any  # the network's ModelContract
+    network: Any  # the Network: its describe() names the runtime
+    source: str
+
+    def initialize(self, frame: np.ndarray, box_xywh: Sequence[float]) -> None: ...
+
+    def track(self, frame: np.ndarray) -> Tuple[Tuple[float, float, float, float], float]: ...
+
+
 def make_frame(index: int) -> np.ndarray:
     """Frame `index` (0 = init) as HxWx3 uint8 BGR: a smooth background and a textured target moving by MOTION."""
     height, width = FRAME_SIZE
@@ -57,7 +68,7 @@ def make_frame(index: int) -> np.ndarray:
     return frame
 
 
-def run_steps(tracker) -> List[Dict[str, Any]]:
+def run_steps(tracker: SelfTestTracker) -> List[Dict[str, Any]]:
     """Initialise on frame 0 at INIT_BOX and track STEPS frames; [{"box": [x, y, w, h], "score": s}] per step."""
     tracker.initialize(make_frame(0), INIT_BOX)
     steps = []
@@ -73,7 +84,7 @@ def contract_digest(contract) -> str:
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode("utf-8")).hexdigest()
 
 
-def make_spec(tracker, precision: str) -> Dict[str, Any]:
+def make_spec(tracker: SelfTestTracker, precision: str) -> Dict[str, Any]:
     """The self-test entry of a contract: the steps measured through `tracker`, the precision's tolerance, and
     the digest of the contract the steps were measured with."""
     return {
@@ -135,10 +146,38 @@ def _numbers(values, n: int) -> bool:
     )
 
 
-def verify(tracker, spec: Dict[str, Any], source: str) -> Dict[str, float]:
-    """Repeat the stored steps through `tracker`; SelfTestError if a box or score is off beyond the tolerance.
+def run(tracker: SelfTestTracker, recorded_with: Collection[str]) -> Dict[str, float]:
+    """The file's stored self-test through `tracker`, a fresh tracker over its network; SelfTestError if the file
+    carries none, its tolerance is looser than its precision allows, or the steps differ.
 
-    Returns the largest differences found (box_px, score).
+    `recorded_with`: the runtimes export records self-tests with (a failure under another one may be that
+    runtime's arithmetic rather than an edit). Returns the largest differences found (box_px, score).
+    """
+    source, contract = tracker.source, tracker.contract
+    spec = contract.self_test
+    if spec is None:
+        raise SelfTestError(f"{source}: the file carries no self-test; export it again with cgtrack-export")
+    allowed = TOLERANCES[contract.precision]
+    if any(spec["tolerance"][key] > allowed[key] for key in allowed):
+        raise SelfTestError(
+            f"{source}: self-test tolerance {spec['tolerance']} is looser than the "
+            f"{contract.precision} tolerance {allowed}: the file's contract was edited after export"
+        )
+    try:
+        return _verify(tracker, spec, source, recorded_with)
+    except NetworkOutputError as e:
+        detail = str(e).removeprefix(f"{source}: ")
+        raise SelfTestError(
+            f"{source}: self-test failed: the network returns NaN or infinite values on the "
+            f"self-test's synthetic frames ({detail}); are some of its weights NaN?"
+        ) from None
+
+
+def _verify(
+    tracker: SelfTestTracker, spec: Dict[str, Any], source: str, recorded_with: Collection[str]
+) -> Dict[str, float]:
+    """Repeat the stored steps through `tracker`; SelfTestError if the contract's digest differs or a box or
+    score is off beyond the tolerance. Returns the largest differences found (box_px, score).
     """
     if contract_digest(tracker.contract) != spec["contract_sha256"]:
         raise SelfTestError(
@@ -155,7 +194,7 @@ def verify(tracker, spec: Dict[str, Any], source: str) -> Dict[str, float]:
         runtime = tracker.network.describe().get("runtime", "this runtime")
         cause = (
             "its contract or graph was changed after export"
-            if runtime in DEFAULT_RUNTIME.values()  # export records a file's self-test with its kind's default
+            if runtime in recorded_with
             else f"its contract or graph was changed after export, or {runtime} computes this graph differently "
             f"from the runtime the self-test was recorded with by more than the file's tolerance"
         )

@@ -17,6 +17,8 @@ from typing import Iterator, List, Optional, Tuple
 import cv2
 import numpy as np
 
+from .errors import InputError
+
 RED_BGR = (0, 0, 255)
 
 
@@ -59,7 +61,7 @@ def make_target_texture(rng: np.random.Generator, height: int, width: int, kind:
         patch[:] = RED_BGR
         return patch
     if kind != "texture":
-        raise ValueError(f"target kind {kind!r}: choose 'texture' or 'red'")
+        raise InputError(f"target kind {kind!r}: choose 'texture' or 'red'")
     blocks = rng.integers(0, 256, size=(4, 4, 3)).astype(np.uint8)
     patch = np.asarray(cv2.resize(blocks, (width, height), interpolation=cv2.INTER_NEAREST), dtype=np.uint8)
     yy, xx = np.mgrid[0:height, 0:width]
@@ -154,13 +156,13 @@ def synthetic_clip(
 ) -> SyntheticClip:
     """Build a SyntheticClip (see make_clip for the arguments)."""
     if n_frames < 1:
-        raise ValueError(f"n_frames={n_frames}: must be at least 1")
+        raise InputError(f"n_frames={n_frames}: must be at least 1")
     height, width = (int(v) for v in size)
     if height < 32 or width < 32:
-        raise ValueError(f"size={size}: frames must be at least 32x32")
+        raise InputError(f"size={size}: frames must be at least 32x32")
     lo, hi = scale_range
     if not (0 < lo <= hi):
-        raise ValueError(f"scale_range={scale_range}: need 0 < low <= high")
+        raise InputError(f"scale_range={scale_range}: need 0 < low <= high")
     rng = np.random.default_rng(seed)
     if target_size is None:
         side = min(height, width) * rng.uniform(0.10, 0.16)

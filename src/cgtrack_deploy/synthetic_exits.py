@@ -21,6 +21,7 @@ from typing import Iterator, List, Tuple
 import cv2
 import numpy as np
 
+from .errors import InputError
 from .synthetic import SyntheticClip, make_background, make_target_texture
 
 KINDS = ("exit", "occlusion", "distractor")
@@ -164,10 +165,10 @@ def exit_clip(
     "texture" or "red" (synthetic.make_target_texture).
     """
     if kind not in KINDS:
-        raise ValueError(f"kind {kind!r}: choose one of {', '.join(KINDS)}")
+        raise InputError(f"kind {kind!r}: choose one of {', '.join(KINDS)}")
     height, width = (int(v) for v in size)
     if height < 120 or width < 160:
-        raise ValueError(f"size={size}: frames must be at least 160x120 for targets to leave and come back")
+        raise InputError(f"size={size}: frames must be at least 160x120 for targets to leave and come back")
     rng = np.random.default_rng(seed)
     side = min(height, width) * rng.uniform(0.10, 0.16)
     aspect = rng.uniform(0.7, 1.4)
@@ -231,7 +232,7 @@ def exit_clip(
     final = clip(max(1, 2 * hidden - _longest_absence(first.absent)))
     spans = final.returns()
     if not spans or spans[-1][1] > n_frames - AFTER_RETURN:
-        raise ValueError(f"n_frames={n_frames}: too short for seed {seed}'s exit and return: give more frames")
+        raise InputError(f"n_frames={n_frames}: too short for seed {seed}'s exit and return: give more frames")
     return final
 
 

@@ -19,6 +19,7 @@ from typing import Callable, Dict, List, Optional, Tuple
 import cv2
 import numpy as np
 
+from .errors import InputError
 from .synthetic import SyntheticClip, synthetic_clip
 
 HELD_OUT_STYLE_SEED = 4_000_000
@@ -165,7 +166,7 @@ def check_styles(names) -> List[str]:
     names = list(names)
     unknown = [n for n in names if n not in STYLES]
     if unknown or not names:
-        raise ValueError(f"clip styles {', '.join(unknown) or '(none)'}: choose from {', '.join(STYLES)}")
+        raise InputError(f"clip styles {', '.join(unknown) or '(none)'}: choose from {', '.join(STYLES)}")
     return names
 
 

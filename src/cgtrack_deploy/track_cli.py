@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import sys
 import time
@@ -14,7 +13,7 @@ import click
 
 from .atomic import AtomicTextWriter, check_output_path, discard, write_json_atomic
 from .cli_support import run_command, warn, warn_if_oversubscribed
-from .errors import FrameError, NetworkOutputError, OutputPathError, SourceError
+from .errors import BoxError, FrameError, NetworkOutputError, OutputPathError, SourceError
 from .runtimes import runtime_names
 
 if TYPE_CHECKING:
@@ -24,16 +23,12 @@ PROG = "cgtrack-track"
 
 
 def parse_box(text: str):
-    parts = [p.strip() for p in str(text).split(",")]
+    from .processing import parse_box as parse_box_text  # imported when used: it loads OpenCV
+
     try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise click.BadParameter(f"{text!r} is not four comma-separated numbers x,y,w,h") from None
-    if len(values) != 4:
-        raise click.BadParameter(f"{text!r} has {len(values)} values, expected 4 (x,y,w,h)")
-    if not all(math.isfinite(v) for v in values) or values[2] <= 0 or values[3] <= 0:
-        raise click.BadParameter(f"{text!r}: values must be finite with w > 0 and h > 0")
-    return tuple(values)
+        return parse_box_text(text, "initial box")
+    except BoxError as e:
+        raise click.BadParameter(str(e)) from None
 
 
 class _NullWriter:

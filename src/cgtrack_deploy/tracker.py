@@ -14,11 +14,12 @@ from typing import Dict, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from . import processing
+from . import processing, selftest
 from .config import OUTPUT_ROLES
 from .errors import BoxError, FrameError, MetadataError, NetworkOutputError, TrackerStateError
 from .reacquire import LOST, TRACKING, ReacquirePolicy, Reacquirer, resolve_policy
 from .runtimes.base import Network
+from .runtimes.registry import DEFAULT_RUNTIME, open_network
 
 log = logging.getLogger("cgtrack_deploy")
 
@@ -139,8 +140,6 @@ class Tracker:
         to it (e.g. spinning=True). The file's self-test runs first (two network calls) and a file that fails it
         is refused (SelfTestError); self_test=False skips it, which is logged. `reacquire`: as for Tracker.
         """
-        from .runtimes import open_network
-
         network = open_network(path, runtime=runtime, threads=threads, **options)
         if self_test:
             run_self_test(network)
@@ -265,25 +264,6 @@ class Tracker:
 
 
 def run_self_test(network: Network) -> Dict[str, float]:
-    """The file's stored self-test through a fresh Tracker over `network` (SelfTestError if it fails)."""
-    from .errors import SelfTestError
-    from .selftest import TOLERANCES, verify
-
-    contract = network.contract
-    spec = contract.self_test
-    if spec is None:
-        raise SelfTestError(f"{network.source}: the file carries no self-test; export it again with cgtrack-export")
-    allowed = TOLERANCES[contract.precision]
-    if any(spec["tolerance"][key] > allowed[key] for key in allowed):
-        raise SelfTestError(
-            f"{network.source}: self-test tolerance {spec['tolerance']} is looser than the "
-            f"{contract.precision} tolerance {allowed}: the file's contract was edited after export"
-        )
-    try:
-        return verify(Tracker(network, channel_order="BGR"), spec, network.source)
-    except NetworkOutputError as e:
-        detail = str(e).removeprefix(f"{network.source}: ")
-        raise SelfTestError(
-            f"{network.source}: self-test failed: the network returns NaN or infinite values on the "
-            f"self-test's synthetic frames ({detail}); are some of its weights NaN?"
-        ) from None
+    """The file's stored self-test (selftest.run) through a fresh Tracker over `network`."""
+    # export records a file's self-test under its kind's default runtime
+    return selftest.run(Tracker(network, channel_order="BGR"), recorded_with=DEFAULT_RUNTIME.values())

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import pytest
 import torch
-from click.testing import CliRunner
 
 from cgtrack_deploy.training.cli import main
+from helpers.cli import run_cli
 
 
 @pytest.fixture(autouse=True)
@@ -18,4 +18,4 @@ def restore_torch_threads():
 
 
 def run_train(args):
-    return CliRunner().invoke(main, args, catch_exceptions=False)
+    return run_cli(main, args)

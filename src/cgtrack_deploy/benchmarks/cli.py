@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import click
 
-from cgtrack_deploy.cli_support import run_command
+from cgtrack_deploy.cli_support import run_command, usable_cpus
 from cgtrack_deploy.config import VARIANTS
 from cgtrack_deploy.errors import OutputPathError
 
@@ -198,7 +198,6 @@ def command(
     from cgtrack_deploy.metadata import PRECISIONS
     from cgtrack_deploy.runtimes import runtime_names
 
-    from .environment import usable_cpus
     from .report import format_text
     from .suite import SuiteSettings, run_suite
 

@@ -15,6 +15,7 @@ from importlib import metadata
 from typing import Dict, List, Optional
 
 import cgtrack_deploy
+from cgtrack_deploy.cli_support import usable_cpus
 
 # The features that decide which GEMM / conv kernels MLAS, oneDNN, OpenVINO and OpenBLAS can use.
 X86_FEATURES = (
@@ -207,13 +208,6 @@ def load_average() -> Optional[List[float]]:
         return [round(x, 2) for x in os.getloadavg()]
     except (OSError, AttributeError):
         return None
-
-
-def usable_cpus() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
 
 
 def collect_environment(threads: List[int]) -> dict:

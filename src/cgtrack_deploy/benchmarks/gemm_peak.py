@@ -10,11 +10,11 @@ best library so that the network's share is not flattered by a slow BLAS). onnxr
 
 from __future__ import annotations
 
-import time
 from importlib import resources
-from typing import Callable, Dict, List
+from typing import Callable, Dict
 
 from .processes import run_once
+from .timing import time_calls
 
 GEMM_LIBRARIES = ("numpy", "torch", "onnxruntime")
 MIN_GEMM_N = 512  # below this a matmul is too short for the thread pool to reach its throughput
@@ -23,17 +23,6 @@ GRAPH_FILES = {"fp32": "matmul_fp32.onnx", "int8": "matmul_u8s8.onnx"}
 
 def gemm_ops(n: int) -> int:
     return 2 * n**3
-
-
-def time_repeated(fn: Callable[[], object], warmup: int, repeats: int) -> List[float]:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return times
 
 
 def _onnxruntime_matmul(precision: str, a, b, threads: int) -> Callable[[], object]:
@@ -75,7 +64,7 @@ def library_peak(library: str, n: int, threads: int, repeats: int, warmup: int =
         return {"library": library, "available": False, "reason": str(e).splitlines()[0] if str(e) else "ImportError"}
     result = {"library": library, "available": True}
     for precision, fn in calls.items():
-        times = time_repeated(fn, warmup, repeats)
+        times = time_calls({precision: fn}, repeats, warmup)[precision]
         result[precision] = {
             "best": round(gemm_ops(n) / min(times) / 1e9, 1),
             "median": round(gemm_ops(n) / float(np.median(times)) / 1e9, 1),

@@ -19,7 +19,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -101,7 +101,7 @@ def run_case(stream, model: Path, threads: int, gt: np.ndarray, warmup_s: float,
             states[record["state"]] = states.get(record["state"], 0) + 1
         if now >= measure_from + seconds:
             live.stop("benchmark window over")
-    cpu = None if cpu0 is None else (_cpu_seconds() - cpu0) / max(1e-9, time.time() - wall0)
+    cpu = None if cpu0 is None or wall0 is None else (_cpu_seconds() - cpu0) / max(1e-9, time.time() - wall0)
     return {"rows": rows, "events": events, "states": states, "cpu_cores": cpu}
 
 
@@ -152,7 +152,7 @@ def minute_p95(rows: List[dict]) -> dict:
 
 def judge(summary: dict, minutes: dict, variant: str, threads: int) -> List[dict]:
     """The issue's targets, each with the measured value and met / missed."""
-    out = []
+    out: List[dict] = []
     if "latency_ms" not in summary:
         return out
     rate, nominal = summary["source_fps_from_seq"], summary["source_fps_nominal"]
@@ -195,7 +195,7 @@ def run(args) -> dict:
     models = {variant: export_model(variant, folder) for variant, _ in (CASES[c] for c in args.cases)}
     clip = folder / "stamped_clip.mp4"
     gt = write_stamped_clip(clip, CLIP_FRAMES, fps=FPS)
-    report = {
+    report: Dict[str, Any] = {
         "environment": collect_environment(sorted({CASES[c][1] for c in args.cases})),
         "settings": {
             "seconds": args.seconds,

@@ -30,12 +30,12 @@ import threading
 import time
 from functools import lru_cache
 from pathlib import Path
-from typing import List, Optional, Tuple
+from typing import IO, List, Optional, Tuple
 
 import numpy as np
 
 from cgtrack_deploy.atomic import atomic_output, check_output_path
-from cgtrack_deploy.errors import BenchmarkError
+from cgtrack_deploy.errors import BenchmarkError, InputError
 from cgtrack_deploy.synthetic import synthetic_clip
 
 BLOCK = 16
@@ -67,20 +67,20 @@ def _bits(n: int) -> List[int]:
 
 def _check_frame(frame: np.ndarray) -> None:
     if frame.ndim not in (2, 3) or frame.shape[0] < STAMP_HEIGHT or frame.shape[1] < STAMP_WIDTH:
-        raise ValueError(f"frame of shape {frame.shape}: a stamp needs at least {STAMP_HEIGHT}x{STAMP_WIDTH} pixels")
+        raise InputError(f"frame of shape {frame.shape}: a stamp needs at least {STAMP_HEIGHT}x{STAMP_WIDTH} pixels")
 
 
 def stamp_frame(frame: np.ndarray, n: int) -> np.ndarray:
     """Write n (0..65535) into the top-left STAMP_HEIGHT x STAMP_WIDTH pixels of a uint8 frame, in place."""
     if not 0 <= int(n) <= 0xFFFF:
-        raise ValueError(f"stamp {n}: must be in 0..65535")
+        raise InputError(f"stamp {n}: must be in 0..65535")
     _check_frame(frame)
     for i, bit in enumerate(_bits(int(n))):
         frame[:STAMP_HEIGHT, i * BLOCK : (i + 1) * BLOCK] = 255 if bit else 0
     return frame
 
 
-def read_stamp(frame: np.ndarray) -> Optional[int]:
+def read_stamp(frame: Optional[np.ndarray]) -> Optional[int]:
     """The number stamp_frame wrote into this frame, or None when the pattern is absent or damaged."""
     if frame is None or frame.ndim not in (2, 3) or frame.shape[0] < STAMP_HEIGHT or frame.shape[1] < STAMP_WIDTH:
         return None
@@ -123,9 +123,9 @@ def write_stamped_clip(
     """
     height, width = (int(v) for v in size)
     if width < STAMP_WIDTH or height < STAMP_HEIGHT + 32:
-        raise ValueError(f"size={size}: a stamped clip needs at least {STAMP_HEIGHT + 32}x{STAMP_WIDTH}")
+        raise InputError(f"size={size}: a stamped clip needs at least {STAMP_HEIGHT + 32}x{STAMP_WIDTH}")
     if not 1 <= n_frames <= 0x10000:
-        raise ValueError(f"n_frames={n_frames}: must be in 1..65536 (one stamp per frame)")
+        raise InputError(f"n_frames={n_frames}: must be in 1..65536 (one stamp per frame)")
     if shutil.which("ffmpeg") is None:
         raise BenchmarkError("ffmpeg is not on PATH; it is needed to encode a stamped clip")
     path = check_output_path(path, force=True)
@@ -139,6 +139,7 @@ def write_stamped_clip(
         ]  # fmt: skip
         with tempfile.TemporaryFile() as log:
             encoder = subprocess.Popen(command, stdin=subprocess.PIPE, stderr=log)
+            assert encoder.stdin is not None  # stdin=PIPE
             frame = np.full((height, width, 3), _GRAY, np.uint8)
             try:
                 for t in range(n_frames):
@@ -168,7 +169,7 @@ def _last_line(data) -> str:
 def free_port(kind: str = "udp") -> int:
     """A port on 127.0.0.1 that nothing uses right now (the kernel's choice; free again once returned)."""
     if kind not in ("udp", "tcp"):
-        raise ValueError(f"port kind {kind!r}: choose 'udp' or 'tcp'")
+        raise InputError(f"port kind {kind!r}: choose 'udp' or 'tcp'")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM if kind == "udp" else socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -309,7 +310,7 @@ class UdpMpegTsSender(_Stream):
         self._process: Optional[subprocess.Popen] = None
         self._monitor: Optional[threading.Thread] = None
         self._stop = threading.Event()
-        self._stderr = None
+        self._stderr: Optional[IO[bytes]] = None
 
     def start(self) -> "UdpMpegTsSender":
         if self._process is not None and self._process.poll() is None:
@@ -422,7 +423,7 @@ class RtspServer(_Stream):
         self.fps, self.n_frames = _clip_info(self.clip)
         self.started_at: Optional[float] = None
         self._process: Optional[subprocess.Popen] = None
-        self._stderr = None
+        self._stderr: Optional[IO[bytes]] = None
 
     def start(self) -> "RtspServer":
         if self.running:

@@ -18,6 +18,7 @@ from typing import Dict
 
 import numpy as np
 
+from ..errors import InputError
 from .timing import network_inputs
 
 
@@ -31,7 +32,7 @@ def parse_trace(path: str, last_runs: int) -> dict:
         if ev.get("cat") == "Session" and ev.get("name") == "model_run"
     )[-last_runs:]
     if not model_runs:
-        raise ValueError(f"{path}: profiler trace has no model_run events")
+        raise InputError(f"{path}: profiler trace has no model_run events")
     start, runs = model_runs[0][0], len(model_runs)
     by_op: Dict[str, float] = defaultdict(float)
     calls: Dict[str, int] = defaultdict(int)

@@ -8,6 +8,7 @@ import numpy as np
 
 from cgtrack_deploy import processing
 from cgtrack_deploy.config import OUTPUT_ROLES
+from cgtrack_deploy.errors import InputError
 
 
 def compare_outputs(reference: dict, candidate: dict, search_size: int) -> dict:
@@ -16,7 +17,7 @@ def compare_outputs(reference: dict, candidate: dict, search_size: int) -> dict:
     k = reference["score"].shape[0]
     for role in OUTPUT_ROLES:
         if candidate[role].shape != reference[role].shape:
-            raise ValueError(
+            raise InputError(
                 f"parity: output {role!r} has shape {candidate[role].shape}, the reference has {reference[role].shape}"
             )
     window = processing.hann_window(reference["score"].shape[-1])

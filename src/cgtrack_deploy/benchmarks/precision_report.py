@@ -18,7 +18,7 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Dict, List
+from typing import Any, Dict, List, Optional
 
 import click
 import numpy as np
@@ -49,7 +49,12 @@ def accuracy(files: Dict[str, str], clips: int, frames: int, styles: bool = Fals
     trackers = {label: Tracker.from_file(path, threads=2) for label, path in files.items()}
     runs = {label: track_clips(tracker, data) for label, tracker in trackers.items()}
     ref = np.concatenate([r.boxes for r in runs["fp32"]])
-    out = {"clips": len(data), "frames_per_clip": frames, "seeds": [data[0][0], data[-1][0]], "rows": {}}
+    out: Dict[str, Any] = {
+        "clips": len(data),
+        "frames_per_clip": frames,
+        "seeds": [data[0][0], data[-1][0]],
+        "rows": {},
+    }
     if styles:
         out["styles"] = list(HELD_OUT_STYLES)
     for label, run in runs.items():
@@ -82,7 +87,7 @@ def timing(files: Dict[str, str], rounds: int) -> Dict:
     contract = read_onnx_contract(next(iter(files.values())))
     sample = image_samples(1, 0)[0]
     feed = {contract.input_names["template"]: sample.template, contract.input_names["search"]: sample.search}
-    out = {"rounds": rounds, "load_average_before": load_average(), "p50_ms": {}}
+    out: Dict[str, Any] = {"rounds": rounds, "load_average_before": load_average(), "p50_ms": {}}
     for threads in (1, 2):
         out["p50_ms"][str(threads)] = median_ms(files, feed, rounds=rounds, threads=threads)
     out["load_average_after"] = load_average()
@@ -287,7 +292,7 @@ def command(models, clips, frames, rounds, skip_timing, skip_accuracy, style_cli
     click.echo(markdown(data))
 
 
-def main(argv: List[str] = None):
+def main(argv: Optional[List[str]] = None):
     run_command(command, "python -m cgtrack_deploy.benchmarks.precision_report", argv)
 
 

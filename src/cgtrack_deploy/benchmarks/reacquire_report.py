@@ -59,6 +59,13 @@ class RecordingTracker(Tracker):
         return box, score
 
 
+def recording_tracker(model: str, threads: int, reacquire: Optional[ReacquirePolicy] = None) -> RecordingTracker:
+    """A RecordingTracker over an exported file (Tracker.from_file builds the class it is called on)."""
+    tracker = RecordingTracker.from_file(model, threads=threads, reacquire=reacquire)
+    assert isinstance(tracker, RecordingTracker)
+    return tracker
+
+
 def run_clip(tracker: RecordingTracker, clip: ExitClip, stop: Optional[int] = None) -> Dict:
     """Track a clip (up to frame `stop`); per frame: box, score, state, network calls, whether LOST at the start,
     seconds, and the search tiles scored: (box, score, similarity to the initial box)."""
@@ -86,7 +93,7 @@ def run_clip(tracker: RecordingTracker, clip: ExitClip, stop: Optional[int] = No
 # --- calibration -------------------------------------------------------------------------------------------------
 def calibrate(model: str, first_seed: int, n_clips: int, n_frames: int, threads: int) -> Dict:
     clips = exit_clips(first_seed, n_clips, n_frames)
-    paper = RecordingTracker.from_file(model, threads=threads)
+    paper = recording_tracker(model, threads)
     recording_policy = replace(DEFAULT_POLICY, lost_after=1, threshold=1.0, min_similarity=1.0, identity_floor=-1)
     recorder = RecordingTracker(paper.network, reacquire=recording_policy)
     longest_dip, on_target, away = 0, [], []
@@ -151,7 +158,7 @@ def calibrate_identity(model: str, first_seed: int, n_clips: int, n_frames: int,
     a look-alike or the background), and of the ground-truth box wherever >= RETURNED_AT of the target is in view.
     Chosen: the highest floor at which no on-target stretch has lost_after frames in a row under it."""
     clips = exit_clips(first_seed, n_clips, n_frames)
-    paper = RecordingTracker.from_file(model, threads=threads)
+    paper = recording_tracker(model, threads)
     on: List[np.ndarray] = []  # per clip: similarity on frames on the target, NaN elsewhere (runs need the gaps)
     truth: List[np.ndarray] = []
     away: List[float] = []
@@ -307,7 +314,7 @@ def measure(
     """paper_from: an earlier measurement of the same clips whose paper-tracker figures are kept (that tracker
     has no policy, so they cannot differ), so only the policy's tracker runs."""
     clips = exit_clips(first_seed, n_clips, n_frames)
-    paper = RecordingTracker.from_file(model, threads=threads)
+    paper = recording_tracker(model, threads)
     policed = RecordingTracker(paper.network, reacquire=policy)
     out: Dict = {"seeds": [clips[0][0], clips[-1][0]], "clips": n_clips, "frames_per_clip": n_frames, "by_kind": {}}
     labels = ["reacquire"] if paper_from else ["paper", "reacquire"]
@@ -320,7 +327,7 @@ def measure(
     per: Dict[str, List[Dict]] = {label: [] for label in labels}
     if workers > 1:
         jobs = [
-            (model, policy if label == "reacquire" else None, seed, n_frames, threads)
+            (model, policy if label == "reacquire" else None, first_seed, seed, n_frames, threads)
             for label in labels
             for seed, _ in clips
         ]
@@ -345,11 +352,12 @@ def measure(
 
 
 def _clip_job(job) -> Dict:
-    """One clip in a worker process: its own tracker, the clip rebuilt from its seed (exit_clips' kind order)."""
-    model, policy, seed, n_frames, threads = job
-    index = (seed - MEASURE_SEED) % len(KINDS)
+    """One clip in a worker process: its own tracker, the clip rebuilt from its seed (exit_clips' kind order from
+    the set's first seed)."""
+    model, policy, first_seed, seed, n_frames, threads = job
+    index = (seed - first_seed) % len(KINDS)
     _, clip = exit_clips(seed - index, index + 1, n_frames)[-1]
-    tracker = RecordingTracker.from_file(model, threads=threads, reacquire=policy)
+    tracker = recording_tracker(model, threads, policy)
     return clip_figures(clip, run_clip(tracker, clip))
 
 

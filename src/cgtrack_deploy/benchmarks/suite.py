@@ -121,7 +121,7 @@ def reference_file(settings: SuiteSettings, contract, path: str) -> ModelFile:
 
 
 def macs_from_table(variant: str) -> dict:
-    from cgtrack_deploy.paper import MODEL_COUNTS
+    from cgtrack_deploy.export.paper import MODEL_COUNTS
 
     gmacs = MODEL_COUNTS[(variant, "concat_se", "eg", 2)]["flop_counter_gmacs"]
     return {

@@ -1,4 +1,5 @@
-"""One benchmarked backend in its worker process, and the statistics of its calls.
+"""One benchmarked backend in its worker process, the timing loop (time_calls) every speed figure of the package
+comes from, and the statistics of its calls.
 
 A backend is a registry runtime name and the model file it reads. The parent cuts K crops from the synthetic
 clip (uint8 BGR, as the tracker cuts them from OpenCV frames); the worker opens its backend, normalises the crops
@@ -10,12 +11,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
 from cgtrack_deploy import processing
 from cgtrack_deploy.config import OUTPUT_ROLES
+from cgtrack_deploy.errors import InputError
 
 FRAME_CHANNEL_ORDER = "BGR"
 CLIP_FRAMES = 100  # the synthetic clip's motion is paced per 100 frames; shorter clips jump between frames
@@ -61,7 +63,7 @@ def make_crops(k: int, contract, seed: int = 0) -> Dict[str, np.ndarray]:
     from cgtrack_deploy.synthetic import make_clip
 
     if k < 1:
-        raise ValueError(f"--parity-inputs={k}: must be at least 1")
+        raise InputError(f"--parity-inputs={k}: must be at least 1")
     n_frames = max(CLIP_FRAMES, k + 1)
     frames, boxes = make_clip(n_frames, seed=seed)
     c = contract
@@ -97,16 +99,34 @@ def summarize(times_s: Sequence[float]) -> dict:
     return summary
 
 
-def time_calls(network, inputs: list, warmup: int, runs: int, start_index: int = 0) -> List[float]:
-    """Call the network `warmup` untimed then `runs` timed times, cycling through the inputs."""
-    for i in range(warmup):
-        network(*inputs[i % len(inputs)])
-    times = []
-    for i in range(start_index, start_index + runs):
-        template, search = inputs[i % len(inputs)]
-        start = time.perf_counter()
-        network(template, search)
-        times.append(time.perf_counter() - start)
+def time_calls(
+    calls: Mapping[str, Callable[..., object]],
+    runs: int,
+    warmup: int = 0,
+    arguments: Sequence[tuple] = ((),),
+    start: int = 0,
+    clock: Callable[[], float] = time.perf_counter,
+) -> Dict[str, List[float]]:
+    """{label: call times (s)} of `runs` timed calls of each callable, after `warmup` untimed calls of each.
+
+    Timed call r of every callable takes arguments[(start + r) % len(arguments)] (warm-up call i takes
+    arguments[i % len(arguments)]). Several callables are interleaved: round r calls each once, in an order rotated
+    by r so that none always goes first, which spreads the other load of a shared machine over them alike. The
+    clock is read just before and just after each call, so choosing the callable and its arguments is not timed.
+    """
+    labels = list(calls)
+    for label in labels:
+        for i in range(warmup):
+            calls[label](*arguments[i % len(arguments)])
+    times: Dict[str, List[float]] = {label: [] for label in labels}
+    for r in range(runs):
+        args = arguments[(start + r) % len(arguments)]
+        shift = r % len(labels)
+        for label in labels[shift:] + labels[:shift]:
+            fn = calls[label]
+            t0 = clock()
+            fn(*args)
+            times[label].append(clock() - t0)
     return times
 
 
@@ -145,6 +165,6 @@ def open_backend(backend: Backend, threads: int, crops: Dict[str, np.ndarray]) -
 
 def time_batch(warmup: int, runs: int) -> List[float]:
     """Worker side: `warmup` untimed calls, then the call times (s) of `runs` calls of the held backend."""
-    times = time_calls(_held["network"], _held["inputs"], warmup, runs, start_index=_held["timed"])
+    times = time_calls({"held": _held["network"]}, runs, warmup, _held["inputs"], start=_held["timed"])["held"]
     _held["timed"] += runs
     return times

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 
+from ..errors import InputError
 from .timing import summarize
 
 WARMUP_FRAMES = 5
@@ -17,7 +18,7 @@ def tracker_fps(path: str, runtime: str, threads: int, frames: int, seed: int) -
     from cgtrack_deploy.tracker import Tracker
 
     if frames < 1:
-        raise ValueError(f"--tracker-frames={frames}: must be at least 1")
+        raise InputError(f"--tracker-frames={frames}: must be at least 1")
     clip, boxes = make_clip(frames + WARMUP_FRAMES + 1, seed=seed)
     tracker = Tracker.from_file(path, runtime=runtime, threads=threads, channel_order="BGR")
     tracker.initialize(clip[0], boxes[0])

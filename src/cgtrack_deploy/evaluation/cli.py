@@ -44,10 +44,6 @@ def _sequence_list(value):
     return [s.strip() for s in value.split(",") if s.strip()] if value else None
 
 
-def _fail(exc: Exception):
-    raise click.ClickException(str(exc)) from None
-
-
 @click.group(help=__doc__)
 def cli():
     pass
@@ -217,29 +213,26 @@ def _run_on_cluster(dataset, factory, results_dir, address, root, threads, ship_
     help="write success / precision PNG plots (overall and per attribute) here",
 )
 def score(results, dataset_name, root, sequences, protocol, markdown_path, json_path, plots_dir):
-    try:
-        inputs = [*results, root, *result_files(results)]
-        check_not_in_dataset([markdown_path, json_path], root, "output")
-        for path in (markdown_path, json_path):
-            if path:
-                check_output_path(path, force=True, inputs=inputs)
-        dataset = load_dataset(dataset_name, root, _sequence_list(sequences))
-        scores = score_folders([Path(r) for r in results], dataset, protocol)
-        fps = [measured_fps(Path(r), dataset) for r in results]
-        report = report_module.build_report(scores, dataset, fps)
-        table = report_module.markdown(report)
-        if markdown_path:
-            write_text_atomic(Path(markdown_path), table)
-        if json_path:
-            report_module.write_json(report, Path(json_path))
-        if plots_dir:
-            try:
-                import matplotlib  # noqa: F401
-            except ImportError:
-                raise CGTrackError("--plots needs matplotlib (pip install 'cgtrack-deploy[eval]')") from None
-            report_module.write_plots(scores, dataset, Path(plots_dir))
-    except (CGTrackError, OSError) as exc:
-        _fail(exc)
+    inputs = [*results, root, *result_files(results)]
+    check_not_in_dataset([markdown_path, json_path], root, "output")
+    for path in (markdown_path, json_path):
+        if path:
+            check_output_path(path, force=True, inputs=inputs)
+    dataset = load_dataset(dataset_name, root, _sequence_list(sequences))
+    scores = score_folders([Path(r) for r in results], dataset, protocol)
+    fps = [measured_fps(Path(r), dataset) for r in results]
+    report = report_module.build_report(scores, dataset, fps)
+    table = report_module.markdown(report)
+    if markdown_path:
+        write_text_atomic(Path(markdown_path), table)
+    if json_path:
+        report_module.write_json(report, Path(json_path))
+    if plots_dir:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise CGTrackError("--plots needs matplotlib (pip install 'cgtrack-deploy[eval]')") from None
+        report_module.write_plots(scores, dataset, Path(plots_dir))
     click.echo(table, nl=False)
 
 

@@ -30,7 +30,8 @@ import numpy as np
 from ..annotations import format_rows
 from ..atomic import write_text_atomic
 from ..cli_support import Terminated, usable_cpus
-from ..errors import CGTrackError, DatasetError, FrameError, SourceError
+from ..errors import BoxError, CGTrackError, DatasetError, FrameError, SourceError
+from ..processing import check_box
 from ..video_io import read_image
 from .datasets import Sequence
 
@@ -154,13 +155,14 @@ def track_frames(
 
 def _task(sequence: Sequence, results_dir) -> Task:
     init = sequence.gt[0]
-    if not (np.isfinite(init).all() and init[2] > 0 and init[3] > 0):
+    try:
+        box = check_box(init)
+    except BoxError:
         raise DatasetError(
             f"sequence {sequence.name!r}: the first frame's ground truth {init.tolist()} is not a "
             "valid box to initialise on"
-        )
-    x, y, w, h = (float(v) for v in init)
-    return Task(sequence.name, tuple(sequence.frames), (x, y, w, h), str(results_dir))
+        ) from None
+    return Task(sequence.name, tuple(sequence.frames), box, str(results_dir))
 
 
 # --- worker processes -----------------------------------------------------------------------------------------

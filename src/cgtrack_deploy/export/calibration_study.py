@@ -56,12 +56,12 @@ def study(
     fp32: Path, fallback_nodes: List[str], pairs: int, clips_per_style: int, frames: int, log, save=lambda _: None
 ) -> Dict:
     """The figures of every (source, method) in CONFIGS; `save` gets the result so far after every row."""
-    from cgtrack_deploy import calibration
     from cgtrack_deploy.runtimes.ort_network import OrtNetwork
     from cgtrack_deploy.synthetic_styles import held_out_style_clips
     from cgtrack_deploy.tracker import Tracker
     from cgtrack_deploy.training.evaluate import held_out_clips
 
+    from . import calibration
     from .onnx_export import embed
     from .precision_gate import track_clips
     from .quantize import Quantiser, QuantOptions

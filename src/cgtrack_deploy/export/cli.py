@@ -5,12 +5,19 @@ from __future__ import annotations
 import time
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING, Optional, Sequence
 
 import click
 
 from cgtrack_deploy.cli_support import fail, run_command
 from cgtrack_deploy.config import VARIANTS, get_variant
 from cgtrack_deploy.errors import CGTrackError, ValidationError
+
+if TYPE_CHECKING:
+    from cgtrack_deploy.models.cgtrack import CGTrack
+
+    from .pipeline import ExportReport
+    from .settings import ExportSettings
 
 PROG = "cgtrack-export"
 
@@ -127,136 +134,131 @@ def _random_weights_banner(variant: str, seed: int) -> str:
 )
 @click.option("--counts", is_flag=True, help="Print params and MACs of every variant beside the paper's, and exit.")
 def command(
-    variant,
-    fmt,
-    checkpoint,
-    seed,
-    output,
-    opset,
-    no_simplify,
-    opencv,
-    force,
-    keep_failed,
-    atol,
-    box_tol,
-    no_validate,
-    precision,
-    calibration_source,
-    calibration_frames,
-    calibration_method,
-    gate_clips,
-    gate_frames,
-    gate_on,
-    gate_user_frames,
-    gate_p5,
-    fallback_blocks,
-    counts,
-):
+    variant: str,
+    fmt: str,
+    checkpoint: Optional[str],
+    seed: int,
+    output: Optional[str],
+    opset: int,
+    no_simplify: bool,
+    opencv: bool,
+    force: bool,
+    keep_failed: bool,
+    atol: Optional[float],
+    box_tol: Optional[float],
+    no_validate: bool,
+    precision: str,
+    calibration_source: str,
+    calibration_frames: int,
+    calibration_method: str,
+    gate_clips: int,
+    gate_frames: int,
+    gate_on: Optional[str],
+    gate_user_frames: int,
+    gate_p5: float,
+    fallback_blocks: int,
+    counts: bool,
+) -> None:
     """Export CGTrack: fuse, export, simplify, check, validate against PyTorch, write atomically.
 
     Example: cgtrack-export --variant t --format onnx
              cgtrack-export --checkpoint model.pth --precision int8 --calibration synthetic
     """
     if counts:
-        from .counts_table import rows
-
-        for line in rows():
-            click.echo(line)
+        print_counts()
         return
+    variant_name = get_variant(variant).name
+    from .precision_gate import GateThresholds
+    from .settings import ExportSettings
+
+    settings = ExportSettings(
+        fmt=fmt,
+        opset=opset,
+        simplify=not no_simplify,
+        layout="opencv" if opencv else "default",
+        validate=not no_validate,
+        atol=atol,
+        box_tol_px=box_tol,
+        keep_failed=keep_failed,
+        force=force,
+        precision=precision,
+        calibration_source=calibration_source,
+        calibration_frames=calibration_frames,
+        calibration_method=calibration_method,
+        gate_clips=gate_clips,
+        gate_frames=gate_frames,
+        gate_thresholds=GateThresholds(min_p5_iou=gate_p5),
+        gate_on=gate_on,
+        gate_user_frames=gate_user_frames,
+        fallback_blocks=fallback_blocks,
+    )
+    path = checked_output_path(output, checkpoint, variant_name, settings)
+    t0 = time.perf_counter()
+    model = load_model(variant_name, checkpoint, seed)
+    report = run_export(model, path, settings)
+    print_outcome(report, settings, model)
+    click.echo(f"wrote {report['path']} in {time.perf_counter() - t0:.1f} s")
+
+
+def print_counts() -> None:
+    from .counts_table import rows
+
+    for line in rows():
+        click.echo(line)
+
+
+def checked_output_path(
+    output: Optional[str], checkpoint: Optional[str], variant: str, settings: ExportSettings
+) -> Path:
+    """The output file, refused before the model is built if it cannot be written or the checkpoint is missing."""
+    from cgtrack_deploy import atomic
+
+    path = atomic.check_output_path(
+        output or Path.cwd() / settings.output_name(variant), settings.force, inputs=[checkpoint]
+    )
+    if checkpoint is not None and not Path(checkpoint).is_file():
+        raise CGTrackError(f"checkpoint {checkpoint}: no such file")
+    return path
+
+
+def load_model(variant: str, checkpoint: Optional[str], seed: int) -> CGTrack:
+    """The PyTorch model from `checkpoint`, or seeded random weights under a banner saying so."""
+    from cgtrack_deploy.models import RandomWeightsWarning, build_cgtrack
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RandomWeightsWarning)
+        model = build_cgtrack(variant, checkpoint=checkpoint, seed=seed)
+    if model.weights_info.get("source") == "random-init":
+        click.echo(_random_weights_banner(variant, seed), err=True)
+    return model
+
+
+def run_export(model: CGTrack, path: Path, settings: ExportSettings) -> ExportReport:
+    """export_model with progress on stderr; a failed validation is its table and one error line."""
+    from . import export_model
+
     try:
-        v = get_variant(variant).name
-        from .formats import check_export_args, default_output_name
-
-        layout = "opencv" if opencv else "default"
-        if opencv and fmt.lower() != "onnx":
-            raise ValueError(f"--opencv needs --format onnx (cv2.TrackerVit reads ONNX), not {fmt}")
-        spec = check_export_args(fmt, layout, opset, precision)
-        for name, value in (("--atol", atol), ("--box-tol", box_tol)):
-            if value is not None and not value > 0:
-                raise ValueError(f"{name} {value} must be positive")
-        if precision == "int8":
-            from cgtrack_deploy.calibration import parse_source
-
-            from .int8_fallback import Int8Settings
-            from .precision_gate import GateThresholds
-
-            parse_source(calibration_source)
-            if gate_on is not None:
-                parse_source(gate_on)
-            if not 0 <= gate_p5 <= 1:
-                raise ValueError(f"--gate-p5 {gate_p5}: must be in [0, 1]")
-            thresholds = GateThresholds(min_p5_iou=gate_p5)
-            Int8Settings(
-                calibration_frames=calibration_frames,
-                gate_clips=gate_clips,
-                gate_frames=gate_frames,
-                gate_on=gate_on,
-                gate_user_frames=gate_user_frames,
-                thresholds=thresholds,
-                blocks=fallback_blocks,
-            )
-        from cgtrack_deploy import atomic
-
-        path = atomic.check_output_path(
-            output or Path.cwd() / default_output_name(v, spec, layout, precision), force, inputs=[checkpoint]
-        )
-        if checkpoint is not None and not Path(checkpoint).is_file():
-            raise CGTrackError(f"checkpoint {checkpoint}: no such file")
-
-        from cgtrack_deploy.models import RandomWeightsWarning, build_cgtrack
-
-        from . import export_model
-
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RandomWeightsWarning)
-            model = build_cgtrack(v, checkpoint=checkpoint, seed=seed)
-        if model.weights_info.get("source") == "random-init":
-            click.echo(_random_weights_banner(v, seed), err=True)
-        report = export_model(
-            model,
-            path,
-            fmt=spec.name,
-            opset=opset,
-            simplify=not no_simplify,
-            layout=layout,
-            validate=not no_validate,
-            atol=atol,
-            box_tol_px=box_tol,
-            keep_failed=keep_failed,
-            force=force,
-            precision=precision,
-            calibration_source=calibration_source,
-            calibration_frames=calibration_frames,
-            calibration_method=calibration_method,
-            gate_clips=gate_clips,
-            gate_frames=gate_frames,
-            **(
-                {"gate_on": gate_on, "gate_user_frames": gate_user_frames, "gate_thresholds": thresholds}
-                if precision == "int8"
-                else {}
-            ),
-            fallback_blocks=fallback_blocks,
-            log=lambda line: click.echo(line, err=True),
-        )
+        return export_model(model, path, settings, log=lambda line: click.echo(line, err=True))
     except ValidationError as e:
         if e.report and e.report.get("validation_table"):
             click.echo(e.report["validation_table"], err=True)
         fail(PROG, f"validation failed ({len(e.failures) - 1} check(s)): " + "; ".join(e.failures))
+
+
+def print_outcome(report: ExportReport, settings: ExportSettings, model: CGTrack) -> None:
     click.echo(report.format())
-    if spec.name == "torchscript":
+    if settings.export_format.name == "torchscript":
         click.echo(
             "note: TorchScript is deprecated upstream (torch.jit warns on every call); ONNX is the primary format",
             err=True,
         )
-    if not no_validate:
+    if settings.validate:
         click.echo("validation passed")
     else:
         click.echo("WARNING: validation skipped (--no-validate); metadata says parity unchecked", err=True)
     if model.weights_info.get("source") == "random-init":
         click.echo("WARNING: RANDOM weights (see above): this file tracks nothing", err=True)
-    click.echo(f"wrote {report['path']} in {time.perf_counter() - t0:.1f} s")
 
 
-def main(argv=None):
+def main(argv: Optional[Sequence[str]] = None) -> None:
     run_command(command, PROG, argv)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Iterator
 
-from cgtrack_deploy.paper import HEAD_COUNTS, MODEL_COUNTS
+from .paper import HEAD_COUNTS, MODEL_COUNTS
 
 
 def _build(variant, fusion="concat_se", head="eg", eg_ratio=2):

@@ -16,6 +16,7 @@ import importlib
 from dataclasses import dataclass
 from typing import Tuple
 
+from cgtrack_deploy.errors import InputError
 from cgtrack_deploy.metadata import LAYOUTS, PRECISIONS
 
 
@@ -55,7 +56,7 @@ OPENCV_REDUCED_PRECISION = {
 def get_format(name: str) -> ExportFormat:
     key = str(name).lower()
     if key not in FORMATS:
-        raise ValueError(f"unknown format {name!r}: choose one of {', '.join(FORMATS)}")
+        raise InputError(f"unknown format {name!r}: choose one of {', '.join(FORMATS)}")
     return FORMATS[key]
 
 
@@ -71,17 +72,17 @@ def check_export_args(fmt: str, layout: str, opset, precision: str = "fp32") -> 
     """Refuse bad format/layout/opset/precision combinations before any slow work; returns the format."""
     spec = get_format(fmt)
     if precision not in PRECISIONS:
-        raise ValueError(f"unknown precision {precision!r}: choose one of {', '.join(PRECISIONS)}")
+        raise InputError(f"unknown precision {precision!r}: choose one of {', '.join(PRECISIONS)}")
     if precision not in spec.precisions:
-        raise ValueError(f"precision {precision} is only available for ONNX, not {spec.name}")
+        raise InputError(f"precision {precision} is only available for ONNX, not {spec.name}")
     if layout == "opencv" and precision in OPENCV_REDUCED_PRECISION:
-        raise ValueError(f"--opencv with precision {precision}: {OPENCV_REDUCED_PRECISION[precision]}")
+        raise InputError(f"--opencv with precision {precision}: {OPENCV_REDUCED_PRECISION[precision]}")
     if layout not in LAYOUTS:
-        raise ValueError(f"unknown layout {layout!r}: choose one of {', '.join(LAYOUTS)}")
+        raise InputError(f"unknown layout {layout!r}: choose one of {', '.join(LAYOUTS)}")
     if layout not in spec.layouts:
-        raise ValueError(f"layout {layout!r} is only available for ONNX (cv2.TrackerVit reads ONNX), not {spec.name}")
+        raise InputError(f"layout {layout!r} is only available for ONNX (cv2.TrackerVit reads ONNX), not {spec.name}")
     if spec.has_opset and not (isinstance(opset, int) and opset in OPSETS):
-        raise ValueError(
+        raise InputError(
             f"opset {opset!r} not supported: use {OPSETS.start}..{OPSETS.stop - 1} "
             f"(HardSwish needs 14; 17 is the default)"
         )

@@ -18,6 +18,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 import numpy as np
 
 from cgtrack_deploy import processing
+from cgtrack_deploy.errors import InputError
 from cgtrack_deploy.evaluation.metrics import iou
 from cgtrack_deploy.metadata import ModelContract
 from cgtrack_deploy.runtimes.ort_network import OrtNetwork, make_session, session_options
@@ -33,7 +34,7 @@ SPEED_THREADS = (1, 2)  # the written file against fp32, at cgtrack-bench's thre
 
 @dataclass(frozen=True)
 class Int8Settings:
-    calibration: str = "synthetic"  # a calibration source (cgtrack_deploy.calibration.parse_source)
+    calibration: str = "synthetic"  # a calibration source (cgtrack_deploy.export.calibration.parse_source)
     calibration_frames: int = 100  # (template, search) pairs
     options: QuantOptions = QuantOptions()
     gate_clips: int = 12
@@ -47,15 +48,15 @@ class Int8Settings:
 
     def __post_init__(self):
         if self.calibration_frames < 1:
-            raise ValueError(f"--calibration-frames {self.calibration_frames}: need at least 1")
+            raise InputError(f"--calibration-frames {self.calibration_frames}: need at least 1")
         if self.gate_clips < 1 or self.gate_frames < 2:
-            raise ValueError(
+            raise InputError(
                 f"gate of {self.gate_clips} clips x {self.gate_frames} frames: need at least 1 clip of 2 frames"
             )
         if self.gate_user_frames < 2:
-            raise ValueError(f"--gate-user-frames {self.gate_user_frames}: need at least 2")
+            raise InputError(f"--gate-user-frames {self.gate_user_frames}: need at least 2")
         if self.blocks < 1:
-            raise ValueError(f"fallback blocks {self.blocks}: need at least 1")
+            raise InputError(f"fallback blocks {self.blocks}: need at least 1")
 
 
 @dataclass

@@ -35,7 +35,7 @@ def role(array: np.ndarray, readers: List[Tuple[str, int]]) -> str:
     return "small constants"
 
 
-def size_breakdown(path: os.PathLike) -> Dict:
+def size_breakdown(path: str | os.PathLike) -> Dict:
     """{"file_bytes", "graph_and_metadata_bytes", "roles": {role: {"bytes", "tensors"}}, "largest_other": [...]}."""
     model = onnx.load(os.fspath(path))
     readers = defaultdict(list)

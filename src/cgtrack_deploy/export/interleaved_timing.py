@@ -7,33 +7,25 @@ absolute times do not; the absolute times and the load average are reported besi
 from __future__ import annotations
 
 import os
-import time
 from typing import Dict, Mapping
 
 import numpy as np
 
+from cgtrack_deploy.benchmarks.timing import time_calls
 from cgtrack_deploy.runtimes.ort_network import make_session, session_options
 
 WARMUP_CALLS = 2
 
 
 def median_ms(
-    files: Mapping[str, os.PathLike], feed: Dict[str, np.ndarray], rounds: int = 15, threads: int = 1
+    files: Mapping[str, str | os.PathLike], feed: Dict[str, np.ndarray], rounds: int = 15, threads: int = 1
 ) -> Dict[str, float]:
     """{label: median milliseconds per network call} over `rounds` interleaved calls of each file."""
     sessions = {
         label: make_session(os.fspath(path), session_options(threads), os.fspath(path)) for label, path in files.items()
     }
-    for session in sessions.values():
-        for _ in range(WARMUP_CALLS):
-            session.run(None, feed)
-    times = {label: [] for label in sessions}
-    labels = list(sessions)
-    for r in range(rounds):
-        for label in labels[r % len(labels) :] + labels[: r % len(labels)]:  # rotate who goes first
-            t0 = time.perf_counter()
-            sessions[label].run(None, feed)
-            times[label].append(time.perf_counter() - t0)
+    calls = {label: session.run for label, session in sessions.items()}
+    times = time_calls(calls, rounds, warmup=WARMUP_CALLS, arguments=[(None, feed)])
     return {label: 1e3 * float(np.median(values)) for label, values in times.items()}
 
 

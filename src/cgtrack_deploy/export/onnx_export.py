@@ -146,7 +146,7 @@ def expected_conv_count(reference: torch.nn.Module, example) -> int:
     calls = layer_calls(reference, example)
     total = sum(calls.values())
     head = getattr(reference, "head", None)
-    if getattr(head, "kind", None) == "eg":
+    if head is not None and getattr(head, "kind", None) == "eg":
         in_branches = sum(n for name, n in calls.items() if name.startswith("head.branches."))
         total -= in_branches - in_branches // len(head.branches)
     return total
@@ -165,8 +165,9 @@ def write(
 
     `reference` is the unfused model, from which the expected Conv count follows (expected_conv_count).
     """
+    assert contract.opset is not None, "an ONNX contract names its opset"
     expected_convs = expected_conv_count(reference, example)
-    info = {"exporter": EXPORTER, "opset": contract.opset, "expected_convs": expected_convs}
+    info: Dict[str, object] = {"exporter": EXPORTER, "opset": contract.opset, "expected_convs": expected_convs}
     output_names = [contract.output_names[role] for role in contract.output_order]
     t0 = time.perf_counter()
     model = trace_to_onnx(

@@ -24,12 +24,12 @@ from torch import nn
 
 def bgr_fold_constants(mean: Sequence[float], std: Sequence[float]) -> Tuple[np.ndarray, np.ndarray]:
     """(per-input-channel offset added to OpenCV's x_j, per-input-channel weight scale std[j]/std[2-j])."""
-    mean = np.asarray(mean, dtype=np.float64)
-    std = np.asarray(std, dtype=np.float64)
+    means = np.asarray(mean, dtype=np.float64)
+    stds = np.asarray(std, dtype=np.float64)
     j = np.arange(3)
     c = 2 - j
-    offset = (mean[j] - mean[c]) / std[j]
-    scale = std[j] / std[c]
+    offset = (means[j] - means[c]) / stds[j]
+    scale = stds[j] / stds[c]
     return offset, scale
 
 
@@ -38,11 +38,11 @@ def opencv_input_from_rgb(rgb_normalised: np.ndarray, mean: Sequence[float], std
 
     Used by validation to build matching inputs independently of the weight fold.
     """
-    mean = np.asarray(mean, dtype=np.float64).reshape(1, 3, 1, 1)
-    std = np.asarray(std, dtype=np.float64).reshape(1, 3, 1, 1)
-    pixels_rgb = rgb_normalised.astype(np.float64) * std + mean  # pixel / 255, RGB
+    means = np.asarray(mean, dtype=np.float64).reshape(1, 3, 1, 1)
+    stds = np.asarray(std, dtype=np.float64).reshape(1, 3, 1, 1)
+    pixels_rgb = rgb_normalised.astype(np.float64) * stds + means  # pixel / 255, RGB
     pixels_bgr = pixels_rgb[:, ::-1]
-    return ((pixels_bgr - mean) / std).astype(np.float32)
+    return ((pixels_bgr - means) / stds).astype(np.float32)
 
 
 def find_input_conv(model: nn.Module) -> Tuple[str, nn.Conv2d]:

@@ -9,27 +9,26 @@ the fp32 graph, then calibrates, quantises and must pass the accuracy gate again
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import time
 from pathlib import Path
-from typing import Callable, List, Optional
+from typing import Any, Callable, Dict, Iterator, List, Optional, Union, cast
 
 import torch
 from torch import nn
 
-from cgtrack_deploy import atomic, calibration, selftest
-from cgtrack_deploy.errors import MetadataError, ModelFileError, ValidationError
+from cgtrack_deploy import atomic, selftest
+from cgtrack_deploy.config import Variant
+from cgtrack_deploy.errors import InputError, MetadataError, ModelFileError, ValidationError
 from cgtrack_deploy.metadata import ModelContract
 from cgtrack_deploy.runtimes import open_network
 from cgtrack_deploy.tracker import Tracker
 
 from . import fp16, reduced_precision
 from . import validate as validation
-from .formats import check_export_args, default_output_name
-from .int8_fallback import Int8Settings
 from .opencv import OpenCVInput
-from .precision_gate import GateThresholds
-from .quantize import QuantOptions
+from .settings import ExportSettings
 from .torch_network import reference_contract
 
 VALIDATION_THREADS = 2
@@ -45,7 +44,7 @@ class ExportReport(dict):
             f"{self['precision']}, {self['exporter']}{opset})"
         ]
         if self.get("nodes_before"):
-            lines.append(nodes_table(self["nodes_before"], self.get("nodes_after", {}), self.get("simplified")))
+            lines.append(nodes_table(self["nodes_before"], self.get("nodes_after", {}), bool(self.get("simplified"))))
         lines.append(f"file size {self['file_bytes'] / 1e6:.2f} MB; weights: {self['weights']}")
         t = self["timings_s"]
         lines.append("time: " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()))
@@ -99,83 +98,71 @@ def make_contract(model, fmt: str, layout: str, opset: Optional[int], precision:
     return contract
 
 
+class StepTimer:
+    """Seconds per step of an export, in the order the steps ended; `total` counts from the timer's creation."""
+
+    def __init__(self) -> None:
+        self.seconds: Dict[str, float] = {}
+        self._start = time.perf_counter()
+
+    @contextlib.contextmanager
+    def step(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        yield
+        self.seconds[name] = time.perf_counter() - t0
+
+    def add(self, info: dict) -> None:
+        """Move a writer's own timings (its `..._s` entries) out of `info` into the steps."""
+        self.seconds.update({k[:-2]: info.pop(k) for k in list(info) if k.endswith("_s")})
+
+    def finish(self) -> Dict[str, float]:
+        self.seconds["total"] = time.perf_counter() - self._start
+        return self.seconds
+
+
 def export_model(
     model: nn.Module,
-    output_path=None,
-    fmt: str = "onnx",
-    opset: int = 17,
-    simplify: bool = True,
-    layout: str = "default",
-    validate: bool = True,
-    atol: Optional[float] = None,
-    box_tol_px: Optional[float] = None,
-    keep_failed: bool = False,
-    force: bool = False,
+    output_path: Union[str, Path, None] = None,
+    settings: Optional[ExportSettings] = None,
     *,
-    precision: str = "fp32",
-    calibration_source: str = "synthetic",
-    calibration_frames: int = 100,
-    calibration_method: str = "minmax",
-    gate_clips: int = 12,
-    gate_frames: int = 40,
-    gate_thresholds: GateThresholds = GateThresholds(),
-    gate_on: Optional[str] = None,
-    gate_user_frames: int = 150,
-    fallback_blocks: int = 8,
-    fuser: Optional[Callable] = None,
+    fuser: Optional[Callable[[nn.Module], nn.Module]] = None,
     samples: Optional[list] = None,
     log: Callable[[str], None] = lambda _: None,
+    **options: Any,
 ) -> ExportReport:
     """Export `model` (unfused, eval) to one validated file; see the module docstring of cgtrack_deploy.export.
 
-    precision "fp16" or "int8" (ONNX only) reduces the precision inside the graph (docs/precision.md). atol and
-    box_tol_px default to the precision's tolerances (reduced_precision.TOLERANCES). int8: calibration_source
-    (calibration.parse_source: "synthetic", a frames folder with ground truth, DATASET:ROOT, VIDEO@x,y,w,h),
-    calibration_frames pairs, calibration_method (minmax, entropy, percentile); the gate tracks gate_clips
-    held-out clips of gate_frames frames against gate_thresholds, and gate_user_frames frames of footage: the
-    calibration source's held-out part, or gate_on (a source as calibration_source); while it fails, the most harmful of
-    fallback_blocks blocks of nodes are kept in fp32 (int8_fallback). validate=False skips the PyTorch validation
-    and the int8 gate.
-    `log` receives progress lines of the slow int8 steps.
+    `settings` (ExportSettings), or its fields as keyword arguments (`options`: fmt, opset, layout, precision,
+    atol, calibration_source, ...), say what to make. precision "fp16" or "int8" (ONNX only) reduces the precision
+    inside the graph (docs/precision.md). int8 calibrates on calibration_source (calibration.parse_source); the gate
+    tracks gate_clips held-out clips of gate_frames frames against gate_thresholds, and gate_user_frames frames of
+    footage: the calibration source's held-out part, or gate_on; while it fails, the most harmful of
+    fallback_blocks blocks of nodes are kept in fp32 (int8_fallback). `fuser` replaces models.fuse_model and
+    `samples` the validation samples (validate.default_samples); `log` receives progress lines of the slow int8
+    steps.
 
     Raises errors.ValidationError (nothing written unless keep_failed, then NAME.failed.SUFFIX),
-    errors.OutputPathError, errors.SourceError (calibration source), ValueError on bad arguments.
+    errors.OutputPathError, errors.SourceError (calibration source), errors.InputError on bad settings.
     """
-    t_start = time.perf_counter()
-    spec = check_export_args(fmt, layout, opset, precision)
-    default_atol, default_box_tol = reduced_precision.TOLERANCES[precision]
-    atol = default_atol if atol is None else atol
-    box_tol_px = default_box_tol if box_tol_px is None else box_tol_px
-    if precision == "int8":
-        source = calibration.parse_source(calibration_source)
-        if gate_on:
-            calibration.parse_source(gate_on)
-        int8 = Int8Settings(
-            calibration=calibration_source,
-            calibration_frames=calibration_frames,
-            options=QuantOptions(method=calibration_method),
-            gate_clips=gate_clips,
-            gate_frames=gate_frames,
-            thresholds=gate_thresholds,
-            gate_on=gate_on,
-            gate_user_frames=gate_user_frames,
-            blocks=fallback_blocks,
-        )
+    timer = StepTimer()
+    if settings is None:
+        settings = ExportSettings(**options)
+    elif options:
+        raise InputError(f"export_model: give settings or the options {', '.join(options)}, not both")
+    spec, precision, layout = settings.export_format, settings.precision, settings.layout
+    atol, box_tol_px = settings.tolerances
     writer = spec.writer()
-    contract = make_contract(model, spec.name, layout, opset if spec.has_opset else None, precision)
+    contract = make_contract(model, spec.name, layout, settings.contract_opset, precision)
     if output_path is None:
-        output_path = Path.cwd() / default_output_name(contract.variant, spec, layout, precision)
-    path = atomic.check_output_path(output_path, force=force)
+        output_path = Path.cwd() / settings.output_name(contract.variant)
+    path = atomic.check_output_path(output_path, force=settings.force)
 
-    if fuser is None:
-        from cgtrack_deploy.models import fuse_model as fuser
     model = model.eval()
-    timings = {}
-    t0 = time.perf_counter()
-    fused = fuser(model).eval()
-    timings["fuse"] = time.perf_counter() - t0
+    tracking = cast(Variant, model.variant).tracking  # a CGTrack, or a model that says its variant as one does
+    with timer.step("fuse"):
+        fused = (fuser or default_fuser())(model).eval()
     example = tuple(torch.zeros(contract.inputs[role]["shape"]) for role in ("template", "search"))
-    net = OpenCVInput(fused, contract.mean, contract.std) if layout == "opencv" else fused
+    net: nn.Module = OpenCVInput(fused, contract.mean, contract.std) if layout == "opencv" else fused
     net = GraphOutputs(net, reference_contract(model), contract).eval()
 
     report = ExportReport(
@@ -191,49 +178,53 @@ def export_model(
     tmp = atomic.temp_path_for(path, suffix=".tmp" + spec.suffix)  # keeps the suffix the runtime reads
     fp32_file = tmp if precision == "fp32" else atomic.temp_path_for(path, suffix=".fp32.tmp" + spec.suffix)
     try:
-        t0 = time.perf_counter()
-        info = writer.write(net, example, fp32_file, contract, simplify=simplify, reference=model)
-        failures: List[str] = list(info.pop("graph_failures", []))
-        timings.update({k[:-2]: info.pop(k) for k in list(info) if k.endswith("_s")})
-        report.update(info)
-        timings["write"] = time.perf_counter() - t0
+        with timer.step("write"):
+            info = writer.write(net, example, fp32_file, contract, simplify=settings.simplify, reference=model)
+            failures: List[str] = list(info.pop("graph_failures", []))
+            timer.add(info)
+            report.update(info)
         if precision == "fp16":
-            t0 = time.perf_counter()
-            report["fp16"] = fp16.convert(fp32_file, tmp)
-            timings["fp16"] = time.perf_counter() - t0
+            with timer.step("fp16"):
+                report["fp16"] = fp16.convert(fp32_file, tmp)
         elif precision == "int8":
             shutil.copyfile(fp32_file, tmp)  # what --keep-failed keeps if the fp32 graph already fails
 
         parity = validation.Parity(atol=atol, box_tol_px=box_tol_px)
         network = None
-        t0 = time.perf_counter()
-        try:
-            network = open_network(
-                fp32_file if precision == "int8" else tmp, runtime=spec.runtime, threads=VALIDATION_THREADS
-            )
-        except (MetadataError, ModelFileError) as e:
-            failures.append(f"the written file does not load under {spec.runtime}: {e}")
-        if network is not None:
-            if network.contract.to_props() != contract.to_props():
-                failures.append("the contract read back from the file differs from the one written")
-            if validate:
-                chosen = samples if samples is not None else validation.default_samples(model.variant.tracking)
-                parity = validation.validate(model, network, chosen, atol, box_tol_px)
-                failures += parity.failures
-                report["validation_table"] = validation.format_table(parity)
-        timings["validate"] = time.perf_counter() - t0
+        with timer.step("validate"):
+            try:
+                network = open_network(
+                    fp32_file if precision == "int8" else tmp, runtime=spec.runtime, threads=VALIDATION_THREADS
+                )
+            except (MetadataError, ModelFileError) as e:
+                failures.append(f"the written file does not load under {spec.runtime}: {e}")
+            if network is not None:
+                if network.contract.to_props() != contract.to_props():
+                    failures.append("the contract read back from the file differs from the one written")
+                if settings.validate:
+                    chosen = samples if samples is not None else validation.default_samples(tracking)
+                    parity = validation.validate(model, network, chosen, atol, box_tol_px)
+                    failures += parity.failures
+                    report["validation_table"] = validation.format_table(parity)
         contract.parity = parity.summary()
-        if precision == "int8" and network is not None and not failures:
-            t0 = time.perf_counter()
-            contract.parity["graph"] = "fp32, before quantisation"
-            result = reduced_precision.int8_step(
-                fp32_file, tmp, network, contract, int8, source, writer.embed, log, gate=validate
-            )
-            timings["int8"] = time.perf_counter() - t0
+        if settings.int8 is not None and settings.calibration is not None and network is not None and not failures:
+            with timer.step("int8"):
+                contract.parity["graph"] = "fp32, before quantisation"
+                result = reduced_precision.int8_step(
+                    fp32_file,
+                    tmp,
+                    network,
+                    contract,
+                    settings.int8,
+                    settings.calibration,
+                    writer.embed,
+                    log,
+                    gate=settings.validate,
+                )
             failures += result.failures() if result is not None else []
             network = open_network(tmp, runtime=spec.runtime, threads=VALIDATION_THREADS)
         if precision == "fp16" and network is not None and not failures:
-            sample = validation.image_samples(1, 0, model.variant.tracking)[0]
+            sample = validation.image_samples(1, 0, tracking)[0]
             feed = {contract.input_names["template"]: sample.template, contract.input_names["search"]: sample.search}
             report["speed"] = reduced_precision.measure_cost(fp32_file, tmp, feed, "fp16")
             contract.precision_details = dict(report["fp16"], speed=report["speed"])
@@ -252,18 +243,23 @@ def export_model(
         report["failures"] = failures
 
         if failures:
-            kept = atomic.publish(tmp, failed_path_for(path), force=True) if keep_failed else None
+            kept = atomic.publish(tmp, failed_path_for(path), force=True) if settings.keep_failed else None
             report["path"] = str(kept) if kept else None
             where = f"; failed model kept at {kept}" if kept else "; nothing written"
             raise ValidationError(failures + [f"export of {path.name} failed{where}"], report)
-        atomic.publish(tmp, path, force=force)
+        atomic.publish(tmp, path, force=settings.force)
         report["path"] = str(path)
     finally:
         atomic.discard(tmp)
         atomic.discard(fp32_file)
-    timings["total"] = time.perf_counter() - t_start
-    report["timings_s"] = timings
+    report["timings_s"] = timer.finish()
     return report
+
+
+def default_fuser() -> Callable[[nn.Module], nn.Module]:
+    from cgtrack_deploy.models import fuse_model
+
+    return fuse_model
 
 
 def failed_path_for(path: Path) -> Path:

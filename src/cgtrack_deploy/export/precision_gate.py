@@ -27,6 +27,7 @@ from typing import Dict, List, Sequence, Union
 
 import numpy as np
 
+from cgtrack_deploy.errors import InputError
 from cgtrack_deploy.evaluation.metrics import centres, distance, iou
 from cgtrack_deploy.synthetic_styles import HELD_OUT_STYLES, StyledClip, held_out_style_clips
 from cgtrack_deploy.tracker import Tracker
@@ -58,7 +59,8 @@ class FollowingTracker(Tracker):
     def track_from(self, box, frame):
         if not hasattr(self, "_state"):
             raise AttributeError("Tracker keeps its box elsewhere: update FollowingTracker")
-        self._state = tuple(float(v) for v in box)
+        x, y, w, h = (float(v) for v in box)
+        self._state = (x, y, w, h)
         return self.track(frame)
 
 
@@ -80,7 +82,7 @@ def gate_clips(n_clips: int, n_frames: int):
     """The synthetic clips the gate tracks, [(seed, clip)]: clip k in the training style (held-out seeds) for
     even k, in the held-out styles in turn (HELD_OUT_STYLE_SEED up) for odd k."""
     if n_clips < 1 or n_frames < 2:
-        raise ValueError(f"gate clips {n_clips} x {n_frames} frames: need at least 1 clip of 2 frames")
+        raise InputError(f"gate clips {n_clips} x {n_frames} frames: need at least 1 clip of 2 frames")
     base = held_out_clips((n_clips + 1) // 2, n_frames)
     styled = held_out_style_clips(math.ceil(n_clips / 2 / len(HELD_OUT_STYLES)), n_frames)
     return [base[k // 2] if k % 2 == 0 else styled[k // 2] for k in range(n_clips)]

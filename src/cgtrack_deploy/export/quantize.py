@@ -23,6 +23,8 @@ import onnx
 from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod, QuantFormat, QuantType, quantize_static
 from onnxruntime.quantization.shape_inference import quant_pre_process
 
+from ..errors import InputError
+
 METHODS = {
     "minmax": CalibrationMethod.MinMax,
     "entropy": CalibrationMethod.Entropy,
@@ -57,16 +59,16 @@ class QuantOptions:
     def __post_init__(self):
         unknown = [k for k in self.int8_kinds if k not in NODE_KINDS]
         if unknown:
-            raise ValueError(f"node kinds {', '.join(unknown)}: choose from {', '.join(NODE_KINDS)}")
+            raise InputError(f"node kinds {', '.join(unknown)}: choose from {', '.join(NODE_KINDS)}")
         if self.quant_format not in FORMATS:
-            raise ValueError(f"quantisation format {self.quant_format!r}: choose one of {', '.join(FORMATS)}")
+            raise InputError(f"quantisation format {self.quant_format!r}: choose one of {', '.join(FORMATS)}")
         if self.method not in METHODS:
-            raise ValueError(f"calibration method {self.method!r}: choose one of {', '.join(METHODS)}")
+            raise InputError(f"calibration method {self.method!r}: choose one of {', '.join(METHODS)}")
         for what, value in (("activation", self.activation_type), ("weight", self.weight_type)):
             if value not in QUANT_TYPES:
-                raise ValueError(f"{what} type {value!r}: choose one of {', '.join(QUANT_TYPES)}")
+                raise InputError(f"{what} type {value!r}: choose one of {', '.join(QUANT_TYPES)}")
         if not 0 < self.percentile <= 100:
-            raise ValueError(f"percentile {self.percentile}: must be in (0, 100]")
+            raise InputError(f"percentile {self.percentile}: must be in (0, 100]")
 
     def extra_options(self) -> Dict[str, object]:
         extra: Dict[str, object] = {

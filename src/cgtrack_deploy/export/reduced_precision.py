@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
-from typing import Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 import onnxruntime
 
-from cgtrack_deploy import calibration
 from cgtrack_deploy.metadata import ModelContract
 
-from . import interleaved_timing
+from . import calibration, interleaved_timing
 from .int8_fallback import Int8Result, Int8Settings, quantise_gated
 from .precision_gate import GateSet, format_figures, gate_clips
 from .quantize import Quantiser
@@ -63,7 +62,7 @@ def int8_step(
     feeds = calibration.calibration_pairs(
         source, settings.calibration_frames, contract, network=fp32_network, hold_out=hold_out
     )
-    details = {
+    details: Dict[str, Any] = {
         "calibration": {
             "source": source.describe(),
             "kind": source.kind,
@@ -165,7 +164,7 @@ def speed_sentence(precision: str, speed: Dict) -> str:
             + "; ".join(f"{t} thr fp32 {v['fp32']:.1f} ms, {precision} {v['int8']:.1f} ms" for t, v in ms.items())
             + f"; {tail})"
         )
-    ratio = speed.get("vs_fp32", speed.get("file_vs_fp32"))
+    ratio = speed["vs_fp32"] if "vs_fp32" in speed else speed["file_vs_fp32"]
     verdict = "SLOWER than" if ratio > 1 else "faster than"
     return where + (
         f"the {precision} file takes x{ratio:.2f} the fp32 time at 1 thread, {verdict} fp32 here (interleaved "

@@ -11,15 +11,15 @@ calibration source, or all of a `--gate-on` source.
 
 from __future__ import annotations
 
-from typing import Iterator, List, Optional, Tuple
+from typing import Iterator, List, Optional, Tuple, Union
 
 import numpy as np
 
-from cgtrack_deploy import calibration
 from cgtrack_deploy.errors import SourceError
 from cgtrack_deploy.sequence import Sequence
 from cgtrack_deploy.tracker import Tracker
 
+from . import calibration
 from .precision_gate import GateSet
 
 
@@ -117,11 +117,12 @@ def user_gate_set(
     if source.kind == "synthetic":
         return None
     part = "held-out part of " if held_out else ""
+    clips: List[Tuple[str, Union[SequenceClip, SegmentClip]]] = []
     if source.needs_tracker:
-        clips = [tracked_clip(source, calibration_frames if held_out else 0, frames, fp32_network)]
+        clips.append(tracked_clip(source, calibration_frames if held_out else 0, frames, fp32_network))
         ground_truth = False
     else:
-        clips = annotated_clips(source, held_out, max_clips, frames)
+        clips.extend(annotated_clips(source, held_out, max_clips, frames))
         ground_truth = True
     if not clips:
         raise SourceError(f"gate source {source.text!r}: no sequence with a visible target to gate on")

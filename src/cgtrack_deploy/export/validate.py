@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 import functools
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -147,7 +147,8 @@ class Parity:
         out["box_px_max"] = max(r["box_px"] for r in self.rows)
         out["min_top2_gap"] = min(r["top2_gap"] for r in self.rows)
         noise = [r.get("torch_fp32_noise") for r in self.rows]
-        out["torch_fp32_noise_max"] = None if None in noise else max(noise)
+        measured = [n for n in noise if n is not None]
+        out["torch_fp32_noise_max"] = max(measured) if len(measured) == len(noise) else None
         out["input_sensitivity"] = self.input_sensitivity()
         return out
 
@@ -166,8 +167,8 @@ def _errors(got: np.ndarray, ref: np.ndarray) -> dict:
 def compare_sample(
     name: str, ref: Dict[str, np.ndarray], got: Dict[str, np.ndarray], atol: float, box_tol_px: float, search_size: int
 ) -> Tuple[dict, List[str]]:
-    failures = []
-    row = {"sample": name, "_ref_score": ref["score"]}
+    failures: List[str] = []
+    row: Dict[str, Any] = {"sample": name, "_ref_score": ref["score"]}
     for role in ("score", "offset", "size"):
         row[role] = _errors(got[role], ref[role])
         if not row[role]["max_abs"] <= atol:  # written so that NaN fails too

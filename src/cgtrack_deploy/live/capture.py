@@ -17,7 +17,7 @@ from typing import List, Optional, Tuple
 import cv2
 import numpy as np
 
-from ..errors import SourceError
+from ..errors import InputError, SourceError
 from .records import Record, event_record
 from .sources import SourceSpec, open_capture
 
@@ -59,7 +59,7 @@ class CaptureThread:
         open_timeout: float = 10.0,
     ):
         if stall_timeout <= 0 or reconnect_timeout < 0 or open_timeout <= 0:
-            raise ValueError("stall, reconnect and open timeouts must be positive")
+            raise InputError("stall, reconnect and open timeouts must be positive")
         self.spec = spec
         self.stall_timeout = stall_timeout
         self.reconnect_timeout = reconnect_timeout

@@ -13,7 +13,7 @@ import sys
 from typing import Iterable, List, Optional, TextIO, Tuple
 
 from ..atomic import check_output_path
-from ..errors import OutputPathError
+from ..errors import InputError, OutputPathError
 from .records import Record, encode
 
 
@@ -78,7 +78,7 @@ def parse_udp_url(url: str, what: str = "--jsonl") -> Tuple[str, int]:
     host, _, port_text = (rest or "").rpartition(":")
     host = host.strip("[]")
     if not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
-        raise ValueError(f"{what} {url!r}: expected udp://HOST:PORT with a port from 1 to 65535")
+        raise InputError(f"{what} {url!r}: expected udp://HOST:PORT with a port from 1 to 65535")
     return host, int(port_text)
 
 

@@ -20,6 +20,12 @@ class _RelativeBias(nn.Module):
     fused forms hold it as a constant buffer (`frozen_bias`).
     """
 
+    attention_bias_idxs: torch.Tensor
+    heads: int
+    d: int
+    scale: float
+    proj: nn.Sequential
+
     def _init_bias(self, heads: int, query_points, key_points):
         index, n_offsets = bias_index(query_points, key_points)
         self.attention_biases = nn.Parameter(torch.zeros(heads, n_offsets))
@@ -38,6 +44,12 @@ class _RelativeBias(nn.Module):
     def frozen_bias(self) -> torch.Tensor:
         """The gathered bias [heads, N_q, N_k] as a detached copy (exported as a constant)."""
         return self.relative_bias().detach().clone()
+
+    def fused_proj(self) -> nn.Conv2d:
+        """The output projection's Linear+BN (after its Hardswish) as a 1x1 conv."""
+        linear = self.proj[1]
+        assert isinstance(linear, LinearBN)
+        return linear.fuse()
 
 
 class Attention(_RelativeBias):
@@ -64,9 +76,10 @@ class Attention(_RelativeBias):
         # The logit scale goes into the query rows of qkv (rows are laid out per head as q | k | v).
         rows = torch.ones(self.heads, 2 * self.key_dim + self.d)
         rows[:, : self.key_dim] = self.scale
+        assert qkv.bias is not None
         qkv.weight.mul_(rows.reshape(-1, 1, 1, 1))
         qkv.bias.mul_(rows.reshape(-1))
-        return FusedAttention(qkv, self.proj[1].fuse(), self.frozen_bias(), (self.key_dim, self.key_dim, self.d))
+        return FusedAttention(qkv, self.fused_proj(), self.frozen_bias(), (self.key_dim, self.key_dim, self.d))
 
 
 class Subsample(nn.Module):
@@ -118,11 +131,14 @@ class ShrinkAttention(_RelativeBias):
 
     @torch.no_grad()
     def fuse(self) -> "FusedShrinkAttention":
-        q = self.q[1].fuse()
+        subsample, query = self.q
+        assert isinstance(subsample, Subsample) and isinstance(query, LinearBN)
+        q = query.fuse()
+        assert q.bias is not None
         q.weight.mul_(self.scale)
         q.bias.mul_(self.scale)
         return FusedShrinkAttention(
-            self.kv.fuse(), q, self.proj[1].fuse(), self.frozen_bias(), (self.key_dim, self.d), copy.deepcopy(self.q[0])
+            self.kv.fuse(), q, self.fused_proj(), self.frozen_bias(), (self.key_dim, self.d), copy.deepcopy(subsample)
         )
 
 

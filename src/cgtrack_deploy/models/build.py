@@ -76,8 +76,9 @@ def variance_preserving_init(model: CGTrack) -> None:
     # random head then explodes on any input unlike its calibration crops.
     for m in model.head.modules():
         if isinstance(m, EGBlock):
+            assert m.gate.bias is not None
             nn.init.normal_(m.gate.weight, std=0.1 / math.sqrt(m.gate.weight[0].numel()))
             nn.init.ones_(m.gate.bias)
     # Output convs start small (N(0, 0.01), as detection heads are usually initialised): outputs of order 0.1.
-    for branch in model.head.branches.values():
-        nn.init.normal_(branch[-1].weight, std=0.01)
+    for role in model.head.branches:
+        nn.init.normal_(model.head.output_conv(role).weight, std=0.01)

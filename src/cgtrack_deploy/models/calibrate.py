@@ -16,6 +16,8 @@ amplifies the head's sensitivity, so float32 rounding on white-noise input grows
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 from torch import nn
@@ -23,6 +25,9 @@ from torch import nn
 from cgtrack_deploy import processing
 from cgtrack_deploy.config import OUTPUT_ROLES, Tracking
 from cgtrack_deploy.synthetic import make_clip
+
+if TYPE_CHECKING:
+    from .cgtrack import CGTrack
 
 # 99th percentile of |pre-activation - median| per output (sigmoid inputs for score and size).
 TARGET_P99 = {"score": 3.0, "offset": 1.0, "size": 0.7}
@@ -61,10 +66,10 @@ def calibrate_norms(model: nn.Module, template: torch.Tensor, search: torch.Tens
 
 
 @torch.no_grad()
-def calibrate_head_outputs(model: nn.Module, template: torch.Tensor, search: torch.Tensor) -> None:
-    captured = {}
+def calibrate_head_outputs(model: CGTrack, template: torch.Tensor, search: torch.Tensor) -> None:
+    captured: dict[str, torch.Tensor] = {}
     hooks = [
-        model.head.branches[role][-1].register_forward_hook(
+        model.head.output_conv(role).register_forward_hook(
             lambda m, i, o, role=role: captured.__setitem__(role, o.detach().clone())
         )
         for role in OUTPUT_ROLES
@@ -75,16 +80,17 @@ def calibrate_head_outputs(model: nn.Module, template: torch.Tensor, search: tor
         for h in hooks:
             h.remove()
     for role in OUTPUT_ROLES:
-        conv, out = model.head.branches[role][-1], captured[role]  # out: N x C x 16 x 16
+        conv, out = model.head.output_conv(role), captured[role]  # out: N x C x 16 x 16
         per_channel = out.transpose(0, 1).reshape(out.shape[1], -1)
         centre = per_channel.median(dim=1).values
         spread = torch.quantile((per_channel - centre[:, None]).abs(), 0.99, dim=1).clamp_min(1e-12)
         scale = spread / TARGET_P99[role]
+        assert conv.bias is not None
         conv.weight.div_(scale.view(-1, 1, 1, 1))
         conv.bias.sub_(centre).div_(scale).add_(TARGET_CENTRE[role])
 
 
-def calibrate_random_model(model: nn.Module, n: int = 16, noise: int = 4, seed: int = 99) -> None:
+def calibrate_random_model(model: CGTrack, n: int = 16, noise: int = 4, seed: int = 99) -> None:
     """Calibrate every BatchNorm on `n` synthetic crops and `noise` white-noise pairs, in place.
 
     Runs on one thread: reductions split over threads round differently, and the same seed must give
@@ -98,7 +104,7 @@ def calibrate_random_model(model: nn.Module, n: int = 16, noise: int = 4, seed: 
         calibrate_norms(model, template, search)
 
 
-def calibrate_head_for_tracking(model: nn.Module, n: int = 16, seed: int = 99) -> nn.Module:
+def calibrate_head_for_tracking(model: CGTrack, n: int = 16, seed: int = 99) -> CGTrack:
     """The opt-in head rescale (module docstring), in place; returns the model."""
     template, search = calibration_inputs(n, seed, tracking=model.variant.tracking)
     with _one_thread(model):

@@ -24,7 +24,7 @@ class CGTrack(nn.Module):
         self.backbone = Backbone(self.variant)
         self.fusion = build_fusion(fusion, self.variant.embed_dim, HEAD_CHANNELS[0])
         self.head = CenterHead(head, eg_ratio)
-        self.weights_info = {"source": "unset"}
+        self.weights_info: dict[str, object] = {"source": "unset"}
 
     def forward(self, template, search):
         shallow, mid, deep = self.backbone(template, search)

@@ -12,14 +12,16 @@ import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Tuple
+from typing import TYPE_CHECKING, Dict, List, Tuple
 
 import torch
-from torch import nn
 
 from cgtrack_deploy.atomic import atomic_output, write_failed
 from cgtrack_deploy.errors import CheckpointError
 from cgtrack_deploy.metadata import file_sha256
+
+if TYPE_CHECKING:
+    from .cgtrack import CGTrack
 
 FORMAT = "cgtrack-deploy"
 FORMAT_VERSION = 1
@@ -131,7 +133,7 @@ def _clean(state: dict, path: str) -> Dict[str, torch.Tensor]:
     return tensors
 
 
-def load_checkpoint(model: nn.Module, path: str) -> LoadReport:
+def load_checkpoint(model: CGTrack, path: str) -> LoadReport:
     """Load weights into `model` in place; raise CheckpointError on a variant or shape mismatch."""
     path = str(path)
     state, meta, kind = read_checkpoint(path)
@@ -215,7 +217,7 @@ def load_checkpoint(model: nn.Module, path: str) -> LoadReport:
     return report
 
 
-def save_checkpoint(model: nn.Module, path: str, **extra) -> str:
+def save_checkpoint(model: CGTrack, path: str, **extra) -> str:
     """Write this project's checkpoint format atomically; `extra` entries (e.g. optimiser state) ride along."""
     path = str(path)
     payload = {

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
+
+if TYPE_CHECKING:
+    from .cgtrack import CGTrack
 
 BIAS_TABLE = "attention_biases"
 
@@ -17,7 +22,7 @@ def count_params(module: nn.Module) -> dict:
 
 
 @torch.no_grad()
-def count_macs(model: nn.Module) -> int:
+def count_macs(model: CGTrack) -> int:
     """Multiply-accumulates of one forward pass as torch's FlopCounterMode counts them (FLOPs / 2)."""
     shapes = model.variant.tracking.input_shapes()
     template, search = torch.zeros(shapes["template"]), torch.zeros(shapes["search"])

@@ -7,16 +7,20 @@ included); any other module is kept and its children fused in place.
 from __future__ import annotations
 
 import copy
+from typing import TypeVar
 
 import torch
 from torch import nn
 
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
 
-def fuse_children(module: nn.Module) -> nn.Module:
+
+def fuse_children(module: ModuleT) -> ModuleT:
     """Replace, in place, every child that has `fuse()` by its fused form; recurse into the others."""
     for name, child in module.named_children():
-        if hasattr(child, "fuse"):
-            setattr(module, name, child.fuse())
+        fuse = getattr(child, "fuse", None)
+        if fuse is not None:
+            setattr(module, name, fuse())
         else:
             fuse_children(child)
     return module

@@ -6,6 +6,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..errors import InputError
+
 SE_REDUCTION = 16
 FUSIONS = ("concat_se", "concat", "add")
 
@@ -67,4 +69,4 @@ def build_fusion(kind: str, dims, out_channels: int) -> nn.Module:
         return ConcatFusion(dims, out_channels, residual_se=False)
     if kind == "add":
         return AdditionFusion(dims, out_channels)
-    raise ValueError(f"unknown fusion {kind!r}: choose one of {', '.join(FUSIONS)}")
+    raise InputError(f"unknown fusion {kind!r}: choose one of {', '.join(FUSIONS)}")

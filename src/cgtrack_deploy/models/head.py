@@ -10,9 +10,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from cgtrack_deploy.config import OUTPUT_CHANNELS, OUTPUT_ROLES
+from cgtrack_deploy.errors import InputError
 
 from .fuse import fuse_children
-from .layers import ConvBN, fold_bn
+from .layers import ConvBN, conv_like, fold_bn
 
 HEAD_CHANNELS = (256, 256, 128, 64, 32)
 HEADS = ("eg", "cbr")
@@ -47,15 +48,19 @@ class EGBlock(nn.Module):
         return FusedEGBlock(self)
 
 
-def _conv_from(weight: torch.Tensor, bias: torch.Tensor, like: nn.Conv2d, groups: int = None) -> nn.Conv2d:
+def _bias(conv: nn.Conv2d) -> torch.Tensor:
+    """The bias of a head conv (every one is built with a bias)."""
+    assert conv.bias is not None, "head convs carry a bias"
+    return conv.bias
+
+
+def _conv_from(weight: torch.Tensor, bias: torch.Tensor, like: nn.Conv2d, groups: int | None = None) -> nn.Conv2d:
     """A Conv2d with `like`'s kernel, stride and padding holding `weight` and `bias` (`groups` as given or
     `like`'s); its input channel count follows from the weight's shape."""
     groups = like.groups if groups is None else groups
-    conv = nn.Conv2d(
-        weight.shape[1] * groups, weight.shape[0], like.kernel_size, like.stride, like.padding, groups=groups
-    )
+    conv = conv_like(like, weight.shape[1] * groups, weight.shape[0], groups)
     conv.weight.copy_(weight)
-    conv.bias.copy_(bias)
+    _bias(conv).copy_(bias)
     return conv
 
 
@@ -72,10 +77,10 @@ class FusedEGBlock(nn.Module):
     def __init__(self, eg: EGBlock):
         super().__init__()
         self.dw_in = _conv_from(*fold_bn(eg.dw_in.weight, eg.dw_in.bias, eg.bn_in), eg.dw_in)
-        self.gate = _conv_from(eg.gate.weight, eg.gate.bias, eg.gate)
-        self.context = _conv_from(eg.context.weight, eg.context.bias, eg.context)
+        self.gate = _conv_from(eg.gate.weight, _bias(eg.gate), eg.gate)
+        self.context = _conv_from(eg.context.weight, _bias(eg.context), eg.context)
         self.pw = _conv_from(*fold_bn(eg.pw.weight, eg.pw.bias, eg.bn_out), eg.pw)
-        self.dw_out = _conv_from(eg.dw_out.weight, eg.dw_out.bias, eg.dw_out)
+        self.dw_out = _conv_from(eg.dw_out.weight, _bias(eg.dw_out), eg.dw_out)
 
     def forward(self, x):
         return _eg_forward(self, x)
@@ -105,16 +110,18 @@ class SharedEGHead(nn.Module):
 
     def __init__(self, head: "CenterHead"):
         super().__init__()
-        branches = [[b.fuse() if isinstance(b, EGBlock) else b for b in head.branches[role]] for role in OUTPUT_ROLES]
+        branches: list[list[nn.Module]] = [
+            [b.fuse() if isinstance(b, EGBlock) else b for b in head.branch(role)] for role in OUTPUT_ROLES
+        ]
         self.blocks = nn.Sequential(*[SharedEGBlock(level) for level in list(zip(*branches))[:-1]])
-        outs = [branch[-1] for branch in branches]
+        outs = [head.output_conv(role) for role in OUTPUT_ROLES]
         c_in = outs[0].in_channels
         weight = torch.zeros(sum(o.out_channels for o in outs), len(outs) * c_in, 1, 1)
         row = 0
         for i, out in enumerate(outs):
             weight[row : row + out.out_channels, i * c_in : (i + 1) * c_in] = out.weight
             row += out.out_channels
-        self.out = _conv_from(weight, torch.cat([o.bias for o in outs]), outs[0])
+        self.out = _conv_from(weight, torch.cat([_bias(o) for o in outs]), outs[0])
         self.splits = [o.out_channels for o in outs]
 
     def forward(self, x):
@@ -131,7 +138,7 @@ class CBRBlock(nn.Sequential):
 
 
 def _branch(kind: str, ratio: int, out_channels: int) -> nn.Sequential:
-    blocks = []
+    blocks: list[nn.Module] = []
     for c_in, c_out in zip(HEAD_CHANNELS[:-1], HEAD_CHANNELS[1:]):
         blocks.append(EGBlock(c_in, c_out, ratio) if kind == "eg" else CBRBlock(c_in, c_out))
     blocks.append(nn.Conv2d(HEAD_CHANNELS[-1], out_channels, 1))
@@ -144,11 +151,23 @@ class CenterHead(nn.Module):
     def __init__(self, kind: str = "eg", ratio: int = 2):
         super().__init__()
         if kind not in HEADS:
-            raise ValueError(f"unknown head {kind!r}: choose one of {', '.join(HEADS)}")
+            raise InputError(f"unknown head {kind!r}: choose one of {', '.join(HEADS)}")
         if kind == "eg" and not (isinstance(ratio, int) and ratio >= 1):
-            raise ValueError(f"EG ratio must be a positive integer, got {ratio!r}")
+            raise InputError(f"EG ratio must be a positive integer, got {ratio!r}")
         self.kind = kind
         self.branches = nn.ModuleDict({role: _branch(kind, ratio, OUTPUT_CHANNELS[role]) for role in OUTPUT_ROLES})
+
+    def branch(self, role: str) -> nn.Sequential:
+        """One role's branch: its blocks, then its output conv."""
+        branch = self.branches[role]
+        assert isinstance(branch, nn.Sequential)
+        return branch
+
+    def output_conv(self, role: str) -> nn.Conv2d:
+        """The 1x1 conv that ends one role's branch."""
+        out = self.branch(role)[-1]
+        assert isinstance(out, nn.Conv2d), f"a head branch ends in a Conv2d, not {type(out).__name__}"
+        return out
 
     @staticmethod
     def _sigmoid(x):

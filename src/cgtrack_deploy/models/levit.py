@@ -44,7 +44,7 @@ def mlp(dim: int, hidden: int) -> nn.Sequential:
 def patch_embed(dim: int) -> nn.Sequential:
     """Four stride-2 3x3 ConvBN (3 -> dim/8 -> dim/4 -> dim/2 -> dim), Hardswish between them: stride 16."""
     chans = [3, dim // 8, dim // 4, dim // 2, dim]
-    layers = []
+    layers: list[nn.Module] = []
     for i in range(4):
         layers.append(ConvBN(chans[i], chans[i + 1], 3, 2, 1))
         if i < 3:
@@ -58,9 +58,10 @@ class LeViT(nn.Module):
     def __init__(self, v: Variant, search_res: int, template_res: int):
         super().__init__()
         self.patch_embed = patch_embed(v.embed_dim[0])
-        blocks, self.stage_ends = [], []
+        blocks: list[nn.Module] = []
+        self.stage_ends: list[int] = []
         rx, rz = search_res, template_res
-        self.search_res = []
+        self.search_res: list[int] = []
         for stage, (dim, heads, depth) in enumerate(zip(v.embed_dim, v.num_heads, v.depth)):
             if stage > 0:
                 dim_in = v.embed_dim[stage - 1]
@@ -83,7 +84,7 @@ class LeViT(nn.Module):
 
     def forward(self, template: torch.Tensor, search: torch.Tensor):
         x = torch.cat([self.embed(search), self.embed(template)], dim=1)
-        maps = []
+        maps: list[torch.Tensor] = []
         for i, block in enumerate(self.blocks):
             x = block(x)
             if i in self.stage_ends:
@@ -108,7 +109,7 @@ class FusedLeViT(nn.Module):
 
     def forward(self, template: torch.Tensor, search: torch.Tensor):
         x = token_image(self.patch_embed(search), self.patch_embed(template))
-        maps = []
+        maps: list[torch.Tensor] = []
         for i, block in enumerate(self.blocks):
             x = block(x)
             if i in self.stage_ends:

@@ -23,7 +23,7 @@ def token_points(search_res: int, template_res: int, stride: int = 1):
 
 def bias_index(query_points, key_points):
     """(index map [N_q, N_k] as int64 tensor, number of distinct offsets)."""
-    offsets = {}
+    offsets: dict[tuple[int, int], int] = {}
     idxs = []
     for qr, qc in query_points:
         for kr, kc in key_points:

@@ -15,7 +15,7 @@ from typing import Any, Dict, Protocol
 
 import numpy as np
 
-from ..errors import ModelFileError
+from ..errors import InputError, ModelFileError
 from ..metadata import ModelContract
 
 
@@ -44,7 +44,7 @@ def check_model_file(path) -> str:
 
 def check_threads(threads) -> int:
     if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
-        raise ValueError(f"threads={threads!r}: must be a positive integer")
+        raise InputError(f"threads={threads!r}: must be a positive integer")
     return threads
 
 

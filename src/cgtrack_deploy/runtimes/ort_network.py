@@ -10,7 +10,7 @@ import numpy as np
 import onnxruntime as ort
 
 from ..config import INPUT_NAMES
-from ..errors import MetadataError, ModelFileError
+from ..errors import InputError, MetadataError, ModelFileError
 from ..metadata import ModelContract
 from ..onnx_file import read_header
 from .base import check_model_file, check_threads, first_line
@@ -44,7 +44,7 @@ def session_options(
     """
     check_threads(threads)
     if not isinstance(spinning, bool):
-        raise ValueError(f"spinning={spinning!r}: must be True or False")
+        raise InputError(f"spinning={spinning!r}: must be True or False")
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1

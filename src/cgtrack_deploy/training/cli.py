@@ -11,23 +11,29 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
-from dataclasses import asdict, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any, Dict, List, Optional, Tuple
 
 import click
 
 from cgtrack_deploy.atomic import atomic_output, check_output_path, write_json_atomic
-from cgtrack_deploy.errors import CGTrackError
+from cgtrack_deploy.cli_support import run_command
 
+from .errors import TrainingConfigError
 from .train_config import TrainConfig
 
+PROG = "cgtrack-train"
+DEFAULTS = TrainConfig()  # the paper's recipe: every training default below is read from here
+Options = Dict[str, Any]  # the command's options by parameter name, as click passes them
 
-def _fail(message: str) -> None:
-    click.echo(f"error: {message}", err=True)
-    sys.exit(1)
+
+def fields_in(cls: Any, options: Options) -> Options:
+    """The options named like a field of dataclass `cls`."""
+    names = {f.name for f in fields(cls)}
+    return {name: value for name, value in options.items() if name in names}
 
 
-def _parse_ratios(ratios):
+def _parse_ratios(ratios: Tuple[str, ...]) -> Dict[str, float]:
     out = {}
     for item in ratios:
         name, sep, value = item.partition("=")
@@ -40,23 +46,46 @@ def _parse_ratios(ratios):
     return out
 
 
-def data_specs(got10k, lasot, trackingnet, coco, synthetic, synthetic_frames, ratios):
-    weights = _parse_ratios(ratios)
-    specs = [{"kind": "got10k", "root": os.path.abspath(p)} for p in got10k]
-    specs += [{"kind": "lasot", "root": os.path.abspath(p)} for p in lasot]
-    specs += [{"kind": "trackingnet", "root": os.path.abspath(p)} for p in trackingnet]
-    specs += [{"kind": "coco", "images": os.path.abspath(i), "annotations": os.path.abspath(a)} for i, a in coco]
-    if synthetic:
-        specs.append({"kind": "synthetic", "clips": int(synthetic), "frames": int(synthetic_frames), "seed": 0})
-    unknown = set(weights) - {s["kind"] for s in specs}
-    if unknown:
-        raise click.BadParameter(f"no dataset named {', '.join(sorted(unknown))} was given", param_hint="--ratio")
-    for spec in specs:
-        spec["weight"] = weights.get(spec["kind"], 1.0)
-    return specs
+@dataclass(frozen=True)
+class DataOptions:
+    """The datasets a new run trains on, as given on the command line."""
+
+    got10k: Tuple[str, ...]
+    lasot: Tuple[str, ...]
+    trackingnet: Tuple[str, ...]
+    coco: Tuple[Tuple[str, str], ...]
+    synthetic: int
+    synthetic_frames: int
+    ratios: Tuple[str, ...]
+
+    def specs(self) -> List[Dict[str, object]]:
+        """The data specs of TrainConfig.data (data_config.build_sources), each with its --ratio weight."""
+        weights = _parse_ratios(self.ratios)
+        specs: List[Dict[str, object]] = [{"kind": "got10k", "root": os.path.abspath(p)} for p in self.got10k]
+        specs += [{"kind": "lasot", "root": os.path.abspath(p)} for p in self.lasot]
+        specs += [{"kind": "trackingnet", "root": os.path.abspath(p)} for p in self.trackingnet]
+        specs += [
+            {"kind": "coco", "images": os.path.abspath(i), "annotations": os.path.abspath(a)} for i, a in self.coco
+        ]
+        if self.synthetic:
+            specs.append({"kind": "synthetic", "clips": self.synthetic, "frames": self.synthetic_frames, "seed": 0})
+        unknown = set(weights) - {s["kind"] for s in specs}
+        if unknown:
+            raise click.BadParameter(f"no dataset named {', '.join(sorted(unknown))} was given", param_hint="--ratio")
+        for spec in specs:
+            spec["weight"] = weights.get(str(spec["kind"]), 1.0)
+        return specs
 
 
-DEFAULTS = TrainConfig()  # the paper's recipe: every training default below is read from here
+@dataclass(frozen=True)
+class RunOptions:
+    """How this invocation runs: which folder, new or resumed, what it writes besides the run, how it reports."""
+
+    output: Optional[str]
+    resume: Optional[str]
+    copy_weights: Optional[str]
+    force: bool
+    no_progress: bool
 
 
 @click.group(invoke_without_command=True, context_settings={"help_option_names": ["-h", "--help"]})
@@ -111,7 +140,7 @@ DEFAULTS = TrainConfig()  # the paper's recipe: every training default below is 
 )
 @click.option(
     "--init",
-    "init_path",
+    default=DEFAULTS.init,
     type=click.Path(exists=True, dir_okay=False),
     help="HiT or LeViT ImageNet checkpoint for the backbone",
 )
@@ -145,117 +174,84 @@ DEFAULTS = TrainConfig()  # the paper's recipe: every training default below is 
 @click.option("--force", is_flag=True, help="start over in an output folder that already holds a run")
 @click.option("--no-progress", is_flag=True, help="no progress bar (log lines only)")
 @click.pass_context
-def main(
-    ctx,
-    variant,
-    output,
-    got10k,
-    lasot,
-    trackingnet,
-    coco,
-    synthetic,
-    synthetic_frames,
-    ratios,
-    epochs,
-    samples_per_epoch,
-    batch_size,
-    lr,
-    weight_decay,
-    lr_drop_at,
-    grad_clip,
-    max_gap,
-    seed,
-    workers,
-    threads,
-    max_minutes,
-    init_path,
-    init_kind,
-    center_jitter,
-    scale_jitter,
-    score_prior,
-    device,
-    resume,
-    copy_weights,
-    force,
-    no_progress,
-):
+def command(ctx: click.Context, **options: Any) -> None:
     """Train CGTrack; the defaults are the paper's recipe."""
     if ctx.invoked_subcommand is not None:
         return
-    from .engine import CHECKPOINT_NAME, load_training_state, train
+    run = RunOptions(**fields_in(RunOptions, options))
+    if run.copy_weights:  # before the minutes of training; replacing a file is its purpose, an input never
+        check_output_path(run.copy_weights, force=True, inputs=[options["init"], run.resume])
+    cfg = resumed_config(run.resume, run.output, options) if run.resume else new_config(run, options)
+    if cfg.threads:
+        import torch
 
-    try:
-        if copy_weights:  # before the minutes of training; replacing a file is its purpose, an input never
-            check_output_path(copy_weights, force=True, inputs=[init_path, resume])
-        if resume:
-            saved = load_training_state(resume)["train_config"]
-            names = {f.name for f in fields(TrainConfig)}
-            cfg = TrainConfig(**{k: v for k, v in saved.items() if k in names})
-            cfg = replace(
-                cfg,
-                max_minutes=max_minutes,
-                workers=workers,
-                threads=threads or cfg.threads,
-                output=os.path.dirname(os.path.abspath(resume)) if output is None else output,
-            )
-        else:
-            specs = data_specs(got10k, lasot, trackingnet, coco, synthetic, synthetic_frames, ratios)
-            if not specs:
-                raise click.UsageError(
-                    "no training data: give --got10k, --lasot, --trackingnet, --coco and/or --synthetic N"
-                )
-            cfg = TrainConfig(
-                variant=variant,
-                output=output or "",
-                data=specs,
-                epochs=epochs,
-                samples_per_epoch=samples_per_epoch,
-                batch_size=batch_size,
-                lr=lr,
-                weight_decay=weight_decay,
-                lr_drop_at=lr_drop_at,
-                grad_clip=grad_clip,
-                max_gap=max_gap,
-                seed=seed,
-                workers=workers,
-                threads=threads,
-                max_minutes=max_minutes,
-                init=os.path.abspath(init_path) if init_path else None,
-                init_kind=init_kind,
-                center_jitter=center_jitter,
-                scale_jitter=scale_jitter,
-                score_prior=score_prior,
-                device=device,
-            )
-            existing = os.path.join(cfg.output, CHECKPOINT_NAME)
-            if os.path.exists(existing) and not force:
-                raise click.UsageError(
-                    f"{cfg.output} already holds a run ({CHECKPOINT_NAME}); use --resume "
-                    f"{existing} to continue it or --force to start over"
-                )
-        if cfg.threads:
-            import torch
+        torch.set_num_threads(cfg.threads)
+    main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 talks
+    if main_process:
+        click.echo(f"{PROG}: {plan(cfg)}", err=True)
+    from .engine import train
 
-            torch.set_num_threads(cfg.threads)
-        main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 talks
-        if main_process:
-            click.echo(
-                f"cgtrack-train: {cfg.total_steps} steps ({cfg.epochs} epochs x {cfg.steps_per_epoch} of "
-                f"batch {cfg.batch_size}); {json.dumps(asdict(cfg))}",
-                err=True,
-            )
-        summary = train(cfg, resume=resume, progress=not no_progress)
-        if copy_weights and main_process:
-            with atomic_output(copy_weights) as tmp:
-                shutil.copyfile(summary["weights"], tmp)
-            summary["copied_to"] = copy_weights
-        if main_process:
-            click.echo(json.dumps(summary, default=str))
-    except (CGTrackError, ValueError, OSError, FloatingPointError) as exc:
-        _fail(str(exc))
+    summary = train(cfg, resume=run.resume, progress=not run.no_progress)
+    if main_process:
+        publish_summary(summary, run.copy_weights)
 
 
-@main.command("evaluate")
+def resumed_config(resume: str, output: Optional[str], options: Options) -> TrainConfig:
+    """The settings the checkpoint `resume` was trained with, but this invocation's --max-minutes, --workers,
+    --threads (if given) and --output (default: the checkpoint's folder)."""
+    from .run_state import load_training_state
+
+    saved = load_training_state(resume)["train_config"]
+    names = {f.name for f in fields(TrainConfig)}
+    cfg = TrainConfig(**{k: v for k, v in saved.items() if k in names})
+    return replace(
+        cfg,
+        max_minutes=options["max_minutes"],
+        workers=options["workers"],
+        threads=options["threads"] or cfg.threads,
+        output=os.path.dirname(os.path.abspath(resume)) if output is None else output,
+    )
+
+
+def new_config(run: RunOptions, options: Options) -> TrainConfig:
+    """A new run's settings from the options; refuses a run without data, or one over a run already in --output
+    (unless --force)."""
+    from .run_state import CHECKPOINT_NAME
+
+    specs = DataOptions(**fields_in(DataOptions, options)).specs()
+    if not specs:
+        raise click.UsageError("no training data: give --got10k, --lasot, --trackingnet, --coco and/or --synthetic N")
+    recipe = fields_in(TrainConfig, options)
+    recipe.update(
+        output=run.output or "", data=specs, init=os.path.abspath(options["init"]) if options["init"] else None
+    )
+    cfg = TrainConfig(**recipe)
+    existing = os.path.join(cfg.output, CHECKPOINT_NAME)
+    if os.path.exists(existing) and not run.force:
+        raise click.UsageError(
+            f"{cfg.output} already holds a run ({CHECKPOINT_NAME}); use --resume "
+            f"{existing} to continue it or --force to start over"
+        )
+    return cfg
+
+
+def plan(cfg: TrainConfig) -> str:
+    return (
+        f"{cfg.total_steps} steps ({cfg.epochs} epochs x {cfg.steps_per_epoch} of batch {cfg.batch_size}); "
+        f"{json.dumps(asdict(cfg))}"
+    )
+
+
+def publish_summary(summary: dict, copy_weights: Optional[str]) -> None:
+    """The run's summary as one JSON line on stdout, after copying model.pth to --copy-weights."""
+    if copy_weights:
+        with atomic_output(copy_weights) as tmp:
+            shutil.copyfile(summary["weights"], tmp)
+        summary["copied_to"] = copy_weights
+    click.echo(json.dumps(summary, default=str))
+
+
+@command.command("evaluate")
 @click.option("--weights", type=click.Path(exists=True, dir_okay=False), help="trained weights (model.pth)")
 @click.option(
     "--random",
@@ -294,30 +290,31 @@ def evaluate_command(weights, random_init, variant, seed, clips, frames, first, 
 
     torch.set_num_threads(threads)
     if bool(weights) == bool(random_init):
-        _fail("give exactly one of --weights PATH or --random")
-    try:
-        if json_path:
-            check_output_path(json_path, force=True, inputs=[weights, onnx_path])
-        if random_init:  # "before training": exactly the seeded init cgtrack-train starts from
-            from .engine import build_model
+        raise TrainingConfigError("give exactly one of --weights PATH or --random")
+    if json_path:
+        check_output_path(json_path, force=True, inputs=[weights, onnx_path])
+    if random_init:  # "before training": exactly the seeded init cgtrack-train starts from
+        from .engine import build_model
 
-            model = build_model(TrainConfig(variant=variant, seed=seed)).eval()
-        else:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                model = build_cgtrack(variant, checkpoint=weights, quiet=True)
-        if onnx_path and not os.path.exists(onnx_path):
-            from cgtrack_deploy.export import export_model
+        model = build_model(TrainConfig(variant=variant, seed=seed)).eval()
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = build_cgtrack(variant, checkpoint=weights, quiet=True)
+    if onnx_path and not os.path.exists(onnx_path):
+        from cgtrack_deploy.export import export_model
 
-            export = export_model(model, onnx_path, fmt="onnx", opset=17)
-            click.echo(f"exported {onnx_path}", err=True)
-            del export
-        report = evaluate(model, clips, frames, onnx_path, threads, first)
-        click.echo(format_report(report))
-        if json_path:
-            write_json_atomic(json_path, report)
-    except (CGTrackError, ValueError, OSError) as exc:
-        _fail(str(exc))
+        export = export_model(model, onnx_path, fmt="onnx", opset=17)
+        click.echo(f"exported {onnx_path}", err=True)
+        del export
+    report = evaluate(model, clips, frames, onnx_path, threads, first)
+    click.echo(format_report(report))
+    if json_path:
+        write_json_atomic(json_path, report)
+
+
+def main(argv=None):
+    run_command(command, PROG, argv)
 
 
 if __name__ == "__main__":

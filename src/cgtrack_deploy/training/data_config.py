@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Dict, List
+from typing import Any, Dict, List
 
 from cgtrack_deploy.errors import DatasetError
 
@@ -13,7 +13,7 @@ from .synthetic_source import synthetic_sequences
 KINDS = ("got10k", "lasot", "trackingnet", "coco", "synthetic")
 
 
-def build_sources(specs: List[Dict[str, object]]) -> List[Source]:
+def build_sources(specs: List[Dict[str, Any]]) -> List[Source]:
     """specs: [{"kind": "got10k", "root": ..., "weight": 1.0}, {"kind": "coco", "images": ..., "annotations": ...},
     {"kind": "synthetic", "clips": 200, "frames": 60, "seed": 0}, ...]."""
     sources = []

@@ -4,7 +4,7 @@ closely the two agree. The clips use seeds from synthetic_source.HELD_OUT_SEED u
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List, Optional
+from typing import Any, Dict, List, Optional, Union
 
 import numpy as np
 
@@ -16,7 +16,7 @@ from .synthetic_source import HELD_OUT_SEED
 
 @dataclass
 class ClipResult:
-    seed: int
+    seed: Union[int, str]  # a synthetic clip's seed, or a footage clip's name
     boxes: np.ndarray  # (N - 1) x 4, frames 1.. (frame 0 is the init frame)
     gt: np.ndarray
 
@@ -64,14 +64,14 @@ def agreement(a: List[ClipResult], b: List[ClipResult]) -> Dict[str, float]:
 
 def evaluate(
     model, clips: int = 20, frames: int = 100, onnx_path: Optional[str] = None, threads: int = 1, first: int = 0
-) -> Dict[str, object]:
+) -> Dict[str, Any]:
     """Evaluate a PyTorch CGTrack (and, given onnx_path, its exported ONNX file) on held-out clips
     (seeds HELD_OUT_SEED + first onwards)."""
     from cgtrack_deploy.export.torch_network import torch_tracker
     from cgtrack_deploy.tracker import Tracker
 
     data = held_out_clips(clips, frames, first)
-    report: Dict[str, object] = {
+    report: Dict[str, Any] = {
         "clips": clips,
         "frames_per_clip": frames,
         "seeds": [data[0][0], data[-1][0]],
@@ -86,7 +86,7 @@ def evaluate(
     return report
 
 
-def format_report(report: Dict[str, object]) -> str:
+def format_report(report: Dict[str, Any]) -> str:
     lines = [
         f"held-out synthetic clips: {report['clips']} x {report['frames_per_clip']} frames "
         f"(seeds {report['seeds'][0]}..{report['seeds'][1]}); weights: {report['weights'].get('source')}"

@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from typing import Dict, List, Tuple
+from typing import TYPE_CHECKING, Dict, List, Tuple
 
 import torch
-from torch import nn
 
 from cgtrack_deploy.errors import CheckpointError
 from cgtrack_deploy.metadata import file_sha256
 from cgtrack_deploy.models.checkpoint import load_checkpoint, read_checkpoint
+
+if TYPE_CHECKING:
+    from cgtrack_deploy.models.cgtrack import CGTrack
 
 HIT_PREFIX = "backbone.body."
 LEVIT_CLASSIFIER = ("head.", "head_dist.")
@@ -69,7 +71,7 @@ def _looks_like_levit(state: Dict[str, torch.Tensor]) -> bool:
     return any(k.startswith(("patch_embed.", "module.patch_embed.")) for k in state)
 
 
-def init_backbone(model: nn.Module, path: str, kind: str = "auto") -> InitReport:
+def init_backbone(model: CGTrack, path: str, kind: str = "auto") -> InitReport:
     """Initialise the backbone from a HiT or LeViT checkpoint (weights_only loading); the rest keeps its init."""
     state, _, _ = read_checkpoint(path)
     if kind == "auto":

@@ -31,10 +31,10 @@ class AugmentConfig:
 def jitter_box(box: Sequence[float], rng: np.random.Generator, center_jitter: float, scale_jitter: float) -> np.ndarray:
     """OSTrack's _get_jittered_box: size * exp(N(0,1) * scale_jitter); centre moved by up to +-max_offset/2
     per axis, max_offset = sqrt(jittered w * h) * center_jitter."""
-    box = np.asarray(box, dtype=np.float64)
-    size = box[2:] * np.exp(rng.standard_normal(2) * scale_jitter)
+    xywh = np.asarray(box, dtype=np.float64)
+    size = xywh[2:] * np.exp(rng.standard_normal(2) * scale_jitter)
     max_offset = math.sqrt(size[0] * size[1]) * center_jitter
-    centre = box[:2] + 0.5 * box[2:] + max_offset * (rng.random(2) - 0.5)
+    centre = xywh[:2] + 0.5 * xywh[2:] + max_offset * (rng.random(2) - 0.5)
     return np.concatenate([centre - 0.5 * size, size])
 
 
@@ -75,7 +75,7 @@ def make_pair(
     the search crop, normalised top-left x, y, w, h.
     """
     t = cfg.tracking
-    jittered = jitter_box(search_box, rng, cfg.center_jitter, cfg.scale_jitter)
+    jittered = jitter_box(search_box, rng, cfg.center_jitter, cfg.scale_jitter).tolist()
     gt = box_in_crop(search_box, jittered, t.search_factor, t.search_size)
     if not crop_is_valid(gt):
         return None

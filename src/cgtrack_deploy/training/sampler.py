@@ -8,7 +8,7 @@ same pairs, and the sampler's whole state is the position (epoch, next step) sto
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, Iterable, List, Optional, Tuple, cast
 from typing import Sequence as Seq
 
 import numpy as np
@@ -102,7 +102,8 @@ class PairSampler:
         for key, value in mine.items():
             theirs = state.get(key)
             if isinstance(value, list):
-                theirs = [list(v) for v in theirs] if theirs is not None else None
+                # a list entry of the checkpoint's state holds rows (lists, or tuples to compare as lists)
+                theirs = [list(v) for v in cast("Iterable[Iterable[object]]", theirs)] if theirs is not None else None
             if theirs != value:
                 raise DatasetError(
                     f"{where}: sampler {key} was {theirs!r} in the checkpoint, now {value!r}; "

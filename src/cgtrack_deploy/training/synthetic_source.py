@@ -8,15 +8,17 @@ from typing import List
 from cgtrack_deploy.sequence import Sequence
 from cgtrack_deploy.synthetic import synthetic_clip
 
+from .errors import TrainingConfigError
+
 # Seeds at and above this are reserved for held-out evaluation clips; training clips must stay below.
 HELD_OUT_SEED = 1_000_000
 
 
 def synthetic_sequences(n_clips: int, n_frames: int = 60, seed: int = 0, **clip_options) -> List[Sequence]:
     if n_clips < 1:
-        raise ValueError(f"synthetic clips: {n_clips}, need at least 1")
+        raise TrainingConfigError(f"synthetic clips: {n_clips}, need at least 1")
     if seed + n_clips > HELD_OUT_SEED:
-        raise ValueError(
+        raise TrainingConfigError(
             f"synthetic training seeds {seed}..{seed + n_clips - 1} reach the held-out range (>= {HELD_OUT_SEED})"
         )
     sequences = []

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional
 
+from .errors import TrainingConfigError
 from .processing import AugmentConfig
 
 
@@ -43,12 +44,12 @@ class TrainConfig:
 
     def __post_init__(self):
         if self.batch_size < 1 or self.epochs < 1 or self.samples_per_epoch < self.batch_size:
-            raise ValueError(
+            raise TrainingConfigError(
                 f"need epochs >= 1 and samples_per_epoch ({self.samples_per_epoch}) >= batch_size "
                 f"({self.batch_size}) >= 1"
             )
         if not self.max_minutes >= 0:
-            raise ValueError(f"max_minutes={self.max_minutes}: must be >= 0 (0: no limit)")
+            raise TrainingConfigError(f"max_minutes={self.max_minutes}: must be >= 0 (0: no limit)")
         self.output = self.output or f"runs/cgtrack_{self.variant}"
 
     @property

@@ -32,10 +32,10 @@ from typing import Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
-from . import processing
-from .errors import CGTrackError, DatasetError, SourceError
-from .metadata import ModelContract
-from .sequence import FrameFiles, Sequence
+from cgtrack_deploy import processing
+from cgtrack_deploy.errors import BoxError, DatasetError, InputError, SourceError
+from cgtrack_deploy.metadata import ModelContract
+from cgtrack_deploy.sequence import FrameFiles, Sequence
 
 GROUND_TRUTH_NAMES = ("groundtruth_rect.txt", "groundtruth.txt")
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
@@ -68,8 +68,8 @@ class CalibrationSource:
 
 def parse_source(text: str) -> CalibrationSource:
     """The calibration source named by `text` (module docstring); SourceError naming what is wrong."""
-    from .evaluation.datasets import DATASET_ALIASES
-    from .synthetic_styles import CALIBRATION_STYLES, check_styles
+    from cgtrack_deploy.evaluation.datasets import DATASET_ALIASES
+    from cgtrack_deploy.synthetic_styles import CALIBRATION_STYLES, check_styles
 
     text = str(text).strip()
     if text == "synthetic":
@@ -110,8 +110,8 @@ def parse_source(text: str) -> CalibrationSource:
 
 def _parse_box(box_text: str, text: str) -> Tuple[float, float, float, float]:
     try:
-        return processing.check_box([float(v) for v in box_text.split(",")], "init box")
-    except (ValueError, CGTrackError) as e:
+        return processing.parse_box(box_text, "init box")
+    except BoxError as e:
         raise SourceError(
             f"calibration source {text!r}: the part after '@' must be the init box x,y,w,h ({e})"
         ) from None
@@ -128,7 +128,7 @@ def ground_truth_file(folder: Path, text: str) -> Path:
 
 
 def folder_sequence(folder: Path, text: str) -> Sequence:
-    from .annotations import read_boxes
+    from cgtrack_deploy.annotations import read_boxes
 
     gt = read_boxes(ground_truth_file(folder, text))
     images = folder / "img" if (folder / "img").is_dir() else folder
@@ -137,7 +137,7 @@ def folder_sequence(folder: Path, text: str) -> Sequence:
 
 def synthetic_sequences(n_clips: int, styles=("base",)) -> List[Sequence]:
     """Clip k in style k % len(styles), seed k (the training clips' seeds and geometry for style base)."""
-    from .synthetic_styles import styled_clips
+    from cgtrack_deploy.synthetic_styles import styled_clips
 
     clips = styled_clips(styles, math.ceil(n_clips / len(styles)), SYNTHETIC_FRAMES, first_seed=0)[:n_clips]
     return [Sequence(f"synthetic/{c.style.name}/{seed}", c.gt, render=c.frame) for seed, c in clips]
@@ -174,7 +174,7 @@ def ground_truth_sequences(source: CalibrationSource, pairs: int) -> List[Sequen
     assert source.path is not None, "parse_source gives frames and dataset sources a path"
     if source.kind == "frames":
         return [folder_sequence(Path(source.path), source.text)]
-    from .evaluation.datasets import load_dataset
+    from cgtrack_deploy.evaluation.datasets import load_dataset
 
     assert source.dataset is not None
     try:
@@ -255,8 +255,8 @@ class RecordingNetwork:
 
 def tracked_pairs(source: CalibrationSource, pairs: int, network) -> List[Dict[str, np.ndarray]]:
     """Track the source's target from its init box with `network`; the first `pairs` inputs it was fed."""
-    from .tracker import Tracker
-    from .video_io import open_frames, open_video
+    from cgtrack_deploy.tracker import Tracker
+    from cgtrack_deploy.video_io import open_frames, open_video
 
     assert source.path is not None and source.init_box is not None, "parse_source gives tracked sources both"
     frames = iter(open_video(source.path) if source.kind == "video" else open_frames(source.path))
@@ -282,10 +282,10 @@ def calibration_pairs(
     the gate's part of an annotated source out (split_sequences). Raises SourceError if the source yields no pair.
     """
     if pairs < 1:
-        raise ValueError(f"calibration frames {pairs}: need at least 1")
+        raise InputError(f"calibration frames {pairs}: need at least 1")
     if source.needs_tracker:
         if network is None:
-            raise ValueError(f"calibration source {source.text!r} is tracked with the fp32 network: pass network")
+            raise InputError(f"calibration source {source.text!r} is tracked with the fp32 network: pass network")
         data = tracked_pairs(source, pairs, network)
     else:
         sequences = ground_truth_sequences(source, pairs)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cgtrack_deploy.errors import DatasetError
-from cgtrack_deploy.evaluation.datasets import UAV123_ATTRIBUTES, load_dataset, uav123_table
+from cgtrack_deploy.evaluation.datasets import DATASET_ALIASES, LOADERS, UAV123_ATTRIBUTES, load_dataset, uav123_table
 from helpers.eval_datasets import per_sequence_folders, toy_gt, uav123_official, write_boxes, write_frames
 
 FLAGS_UAV6 = [1, 0, 1, 0, 0, 0, 0, 0, 0, 0, 1, 1]  # SV, LR, CM, SOB
@@ -226,3 +226,8 @@ def test_lasot_flag_count_must_match(tmp_path):
     (folder / "out_of_view.txt").unlink()
     with pytest.raises(DatasetError, match=r"file .*cat-1/out_of_view\.txt is missing"):
         load_dataset("lasot", tmp_path)
+
+
+def test_every_alias_names_a_loader():
+    assert set(DATASET_ALIASES.values()) == set(LOADERS)
+    assert all(DATASET_ALIASES[name] == name for name in LOADERS)

@@ -301,6 +301,25 @@ def summarise(figures: List[Dict]) -> Dict:
     }
 
 
+def calibrate_probes(
+    model: str, first_seed: int, n_clips: int, n_frames: int, threads: int, policy: ReacquirePolicy, workers: int
+) -> Dict:
+    """probes_per_frame: the policy's tracker over the calibration clips with every value from 0 (the tile sweep
+    alone) to crops_per_frame. Chosen: the most returns re-acquired within 1 s, then the highest success AUC."""
+    clips = exit_clips(first_seed, n_clips, n_frames)
+    plain = [c for _, c in clips]
+    tried = {}
+    for probes in range(policy.crops_per_frame + 1):
+        candidate = replace(policy, probes_per_frame=probes)
+        jobs = [(model, candidate, first_seed, seed, n_frames, threads) for seed, _ in clips]
+        with multiprocessing.get_context("fork").Pool(workers) as pool:
+            figures = pool.map(_clip_job, jobs, chunksize=1)
+        summary = summarise(figures)
+        tried[probes] = {**_short(summary), "auc": aucs(plain, figures)["pytracking"]}
+    best = max(tried, key=lambda k: (tried[k]["reacquired_within_1s"], tried[k]["auc"]))
+    return {"tried": tried, "chosen": best}
+
+
 def measure(
     model: str,
     policy: ReacquirePolicy,
@@ -458,6 +477,7 @@ def markdown(data: Dict) -> str:
         f"{ch['false_passes']} tiles away from the target pass, {100 * ch['on_target_pass_rate']:.1f} % of the "
         "tiles on it do",
         *_identity_lines(cal["identity"]),
+        *_probe_lines(cal.get("probes")),
         f"- DEFAULT_POLICY matches the calibration: {'yes' if data['default_matches'] else 'NO'}",
         "",
     ]
@@ -476,6 +496,20 @@ def _identity_lines(idc: Dict) -> List[str]:
         f"ground-truth boxes; {100 * idc['on_target_under_floor']:.1f} % of the on-target frames and "
         f"{100 * idc['away_under_floor']:.1f} % of the away frames are under it; cost "
         f"{idc['ms_per_frame']['p50']:.2f} ms p50 / {idc['ms_per_frame']['p99']:.2f} ms p99 a frame, no network call",
+    ]
+
+
+def _probe_lines(probes: Optional[Dict]) -> List[str]:
+    if not probes:
+        return []
+    tried = "; ".join(
+        f"{k}: {t['reacquired_within_1s']}/{t['returns']} within 1 s, p50 / p90 {_frames(t['frames_to_reacquire'])} "
+        f"frames, AUC {t['auc']:.1f}"
+        for k, t in sorted(probes["tried"].items(), key=lambda item: int(item[0]))
+    )
+    return [
+        f"- appearance probes per lost frame (probes_per_frame), the policy's tracker on the calibration clips: "
+        f"{tried} -> {probes['chosen']} (most within 1 s, then the highest AUC)"
     ]
 
 
@@ -534,6 +568,17 @@ def command(
         )
     cal["chosen"]["identity_floor"] = cal["identity"]["floor"]
     chosen = {k: cal["chosen"][k] for k in ("lost_after", "threshold", "min_similarity", "identity_floor")}
+    if "probes" not in cal:  # a calibration from before the appearance probes
+        cal["probes"] = calibrate_probes(
+            model,
+            CALIBRATION_SEED,
+            cal["clips"],
+            cal["frames_per_clip"],
+            threads,
+            replace(DEFAULT_POLICY, **chosen),
+            workers,
+        )
+    cal["chosen"]["probes_per_frame"] = chosen["probes_per_frame"] = int(cal["probes"]["chosen"])
     calibrated = replace(DEFAULT_POLICY, **chosen)
     policy = DEFAULT_POLICY if default_policy else calibrated
     if calibrate_only:

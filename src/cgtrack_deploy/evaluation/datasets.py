@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Callable, Dict, List, Optional, Tuple
 from typing import Sequence as Seq
 
 import numpy as np
@@ -58,7 +58,7 @@ DATASET_ALIASES = {
     "otb": "otb100",
     "otb2015": "otb100",
     "lasot": "lasot",
-}
+}  # every value is a key of LOADERS
 
 
 @lru_cache(maxsize=1)
@@ -313,15 +313,25 @@ def _lasot(root: Path, wanted) -> Dataset:
     return Dataset("lasot", base, sequences, ("FOC", "OV"))
 
 
+# name -> loader(root, wanted sequences); a new benchmark is one loader above, one row here and its aliases
+LOADERS: Dict[str, Callable[[Path, Optional[Seq[str]]], Dataset]] = {
+    "uav123": lambda root, wanted: _uav123(root, False, wanted),
+    "uav123_10fps": lambda root, wanted: _uav123(root, True, wanted),
+    "uavtrack112": _uavtrack112,
+    "otb100": _otb,
+    "lasot": _lasot,
+}
+
+
 def dataset_names() -> List[str]:
-    return sorted(set(DATASET_ALIASES.values()))
+    return sorted(LOADERS)
 
 
 def load_dataset(name: str, root, sequences: Optional[Seq[str]] = None) -> Dataset:
     """Read a benchmark's annotations (frames are listed later, on demand).
 
-    name: uav123, uav123_10fps, uavtrack112, otb100, lasot (aliases: uav123@10fps, v4rflight112, otb, ...).
-    root: the dataset folder (or its parent, for the usual folder names). sequences: a subset, by name.
+    name: one of LOADERS or its DATASET_ALIASES (uav123@10fps, v4rflight112, otb, ...). root: the dataset folder
+    (or its parent, for the usual folder names). sequences: a subset, by name.
     """
     key = DATASET_ALIASES.get(str(name).lower())
     if key is None:
@@ -329,14 +339,7 @@ def load_dataset(name: str, root, sequences: Optional[Seq[str]] = None) -> Datas
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"{key}: dataset root {root} is not a folder")
-    if key in ("uav123", "uav123_10fps"):
-        dataset = _uav123(root, key == "uav123_10fps", sequences)
-    elif key == "uavtrack112":
-        dataset = _uavtrack112(root, sequences)
-    elif key == "otb100":
-        dataset = _otb(root, sequences)
-    else:
-        dataset = _lasot(root, sequences)
+    dataset = LOADERS[key](root, sequences)
     if not any(s.attributes for s in dataset.sequences):
         dataset.attribute_names = ()
     return dataset

@@ -13,7 +13,7 @@ import contextlib
 import shutil
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, Iterator, List, Optional, Union, cast
+from typing import Any, Callable, Dict, Iterator, List, Optional, Tuple, Union, cast
 
 import torch
 from torch import nn
@@ -23,6 +23,7 @@ from cgtrack_deploy.config import Variant
 from cgtrack_deploy.errors import InputError, MetadataError, ModelFileError, ValidationError
 from cgtrack_deploy.metadata import ModelContract
 from cgtrack_deploy.runtimes import open_network
+from cgtrack_deploy.runtimes.base import Network
 from cgtrack_deploy.tracker import Tracker
 
 from . import fp16, reduced_precision
@@ -150,7 +151,6 @@ def export_model(
     elif options:
         raise InputError(f"export_model: give settings or the options {', '.join(options)}, not both")
     spec, precision, layout = settings.export_format, settings.precision, settings.layout
-    atol, box_tol_px = settings.tolerances
     writer = spec.writer()
     contract = make_contract(model, spec.name, layout, settings.contract_opset, precision)
     if output_path is None:
@@ -189,23 +189,10 @@ def export_model(
         elif precision == "int8":
             shutil.copyfile(fp32_file, tmp)  # what --keep-failed keeps if the fp32 graph already fails
 
-        parity = validation.Parity(atol=atol, box_tol_px=box_tol_px)
-        network = None
         with timer.step("validate"):
-            try:
-                network = open_network(
-                    fp32_file if precision == "int8" else tmp, runtime=spec.runtime, threads=VALIDATION_THREADS
-                )
-            except (MetadataError, ModelFileError) as e:
-                failures.append(f"the written file does not load under {spec.runtime}: {e}")
-            if network is not None:
-                if network.contract.to_props() != contract.to_props():
-                    failures.append("the contract read back from the file differs from the one written")
-                if settings.validate:
-                    chosen = samples if samples is not None else validation.default_samples(tracking)
-                    parity = validation.validate(model, network, chosen, atol, box_tol_px)
-                    failures += parity.failures
-                    report["validation_table"] = validation.format_table(parity)
+            network, parity = _validate_written(
+                model, fp32_file if precision == "int8" else tmp, contract, settings, samples, failures, report
+            )
         contract.parity = parity.summary()
         if settings.int8 is not None and settings.calibration is not None and network is not None and not failures:
             with timer.step("int8"):
@@ -242,18 +229,53 @@ def export_model(
         report["file_bytes"] = tmp.stat().st_size
         report["failures"] = failures
 
-        if failures:
-            kept = atomic.publish(tmp, failed_path_for(path), force=True) if settings.keep_failed else None
-            report["path"] = str(kept) if kept else None
-            where = f"; failed model kept at {kept}" if kept else "; nothing written"
-            raise ValidationError(failures + [f"export of {path.name} failed{where}"], report)
-        atomic.publish(tmp, path, force=settings.force)
-        report["path"] = str(path)
+        _publish(tmp, path, settings, failures, report)
     finally:
         atomic.discard(tmp)
         atomic.discard(fp32_file)
     report["timings_s"] = timer.finish()
     return report
+
+
+def _validate_written(
+    model: nn.Module,
+    file: Path,
+    contract: ModelContract,
+    settings: ExportSettings,
+    samples: Optional[list],
+    failures: List[str],
+    report: ExportReport,
+) -> Tuple[Optional[Network], validation.Parity]:
+    """Open the written fp32 (or fp16) file under its format's runtime, check the contract it reads back and, unless
+    settings.validate is off, its outputs against PyTorch. Appends to `failures`; (network or None, parity)."""
+    atol, box_tol_px = settings.tolerances
+    runtime = settings.export_format.runtime
+    parity = validation.Parity(atol=atol, box_tol_px=box_tol_px)
+    try:
+        network = open_network(file, runtime=runtime, threads=VALIDATION_THREADS)
+    except (MetadataError, ModelFileError) as e:
+        failures.append(f"the written file does not load under {runtime}: {e}")
+        return None, parity
+    if network.contract.to_props() != contract.to_props():
+        failures.append("the contract read back from the file differs from the one written")
+    if settings.validate:
+        tracking = cast(Variant, model.variant).tracking  # a CGTrack, or a model that says its variant as one does
+        chosen = samples if samples is not None else validation.default_samples(tracking)
+        parity = validation.validate(model, network, chosen, atol, box_tol_px)
+        failures += parity.failures
+        report["validation_table"] = validation.format_table(parity)
+    return network, parity
+
+
+def _publish(tmp: Path, path: Path, settings: ExportSettings, failures: List[str], report: ExportReport) -> None:
+    """Move the finished file to `path`; with failures, ValidationError (the file kept aside only with keep_failed)."""
+    if failures:
+        kept = atomic.publish(tmp, failed_path_for(path), force=True) if settings.keep_failed else None
+        report["path"] = str(kept) if kept else None
+        where = f"; failed model kept at {kept}" if kept else "; nothing written"
+        raise ValidationError(failures + [f"export of {path.name} failed{where}"], report)
+    atomic.publish(tmp, path, force=settings.force)
+    report["path"] = str(path)
 
 
 def default_fuser() -> Callable[[nn.Module], nn.Module]:

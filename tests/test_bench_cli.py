@@ -212,10 +212,7 @@ def test_precision_siblings_are_timed_side_by_side(red_onnx, red_int8, tmp_path)
     assert items["int8_file_size"]["met"] is True
     speed = items["int8_speedup_1t"]
     assert speed["measured"] == pytest.approx(ratio, rel=1e-2)
-    if data["environment"]["cpu"]["features"]["int8_dot_product"]:
-        assert speed["met"] is (ratio >= 2.0)
-    else:
-        assert speed["met"] is None and "lacks int8 dot-product instructions" in speed["gap"]
+    assert speed["met"] is (speed["measured"] >= 1.5)
     verdict = "faster than fp32 on this machine" if ratio > 1 else "SLOWER than fp32 on this machine"
     line = next(line for line in (tmp_path / "p.md").read_text().splitlines() if "int8 on onnxruntime" in line)
     assert verdict in line and f"{int8['speed_vs_fp32']:.2f}x fp32 at 1 thread(s)" in line

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from cgtrack_deploy.benchmarks import environment, gemm_peak, ort_profile, parity, processes, report, targets, timing
-from cgtrack_deploy.benchmarks.suite import backends_for, round_sizes
+from cgtrack_deploy.benchmarks.suite import backends_for
+from cgtrack_deploy.benchmarks.timing import round_sizes
 from cgtrack_deploy.config import get_variant
 from cgtrack_deploy.errors import BenchmarkError
 
@@ -150,12 +151,12 @@ def _backend(p50, macs=1.2e9, peak=None):
     return res
 
 
-def _report(p50s: dict, peak=300.0, int8_bytes=None, dot_product=()):
-    """p50s: {threads: {label: p50 ms}}."""
+def _report(p50s: dict, peak=300.0, int8_bytes=None, dot_product=(), int8_peak=600.0):
+    """p50s: {threads: {label: p50 ms}}; the int8 GEMM peak is int8_peak GOP/s (None: not measured)."""
     threads = {
         str(n): {
             "backends": {label: _backend(ms, peak=peak) for label, ms in by_label.items()},
-            "gemm": {"fp32_gflops": peak},
+            "gemm": {"fp32_gflops": peak, "int8_gops": int8_peak},
         }
         for n, by_label in p50s.items()
     }
@@ -207,15 +208,26 @@ def test_targets_missed_say_by_how_much():
     share = 2 * 1.2e9 / 20e-3 / 1e9 / 300.0
     assert items["gemm_peak_share"]["measured"] == pytest.approx(share)
     assert f"to {20 * share / 0.5:.2f} ms" in items["gemm_peak_share"]["gap"]
-    assert f"from 19.00 to {20 / 1.7:.2f} ms" in items["int8_speedup_2t"]["gap"]
+    assert f"from 19.00 to {20 / 1.5:.2f} ms" in items["int8_speedup_2t"]["gap"]  # 0.75 x 600 / 300
     assert "1.50 MB over" in items["int8_file_size"]["gap"]
 
 
-def test_int8_speed_is_not_judged_without_dot_product_instructions():
+def test_int8_speed_at_two_threads_follows_the_gemm_peaks_of_the_same_run():
+    p50s = {2: {"onnxruntime fp32": 20.0, "onnxruntime int8": 10.0}}  # 2.0x
+    item = _report(p50s, peak=300.0, int8_peak=1200.0)["int8_speedup_2t"]  # GEMM ratio 4: needs 3.0x
+    assert item["target"] == pytest.approx(3.0) and item["met"] is False
+    assert f"from 10.00 to {20 / 3:.2f} ms" in item["gap"] and "1200 GOP/s int8, 300 GFLOP/s fp32" in item["gap"]
+    met = _report(p50s, peak=300.0, int8_peak=600.0)["int8_speedup_2t"]  # GEMM ratio 2: needs 1.5x
+    assert met["target"] == pytest.approx(1.5) and met["met"] is True
+    unmeasured = _report(p50s, int8_peak=None)["int8_speedup_2t"]
+    assert unmeasured["met"] is None and "needs both GEMM peaks" in unmeasured["gap"]
+
+
+def test_int8_speed_is_judged_without_dot_product_instructions():
     items = _report({1: {"onnxruntime fp32": 24.0, "onnxruntime int8": 26.0}}, dot_product=())
     item = items["int8_speedup_1t"]
-    assert item["met"] is None and item["measured"] == pytest.approx(24 / 26, rel=1e-3)
-    assert "lacks int8 dot-product instructions" in item["gap"] and f"{24 / 26:.2f}x" in item["gap"]
+    assert item["met"] is False and item["measured"] == pytest.approx(24 / 26, rel=1e-3)
+    assert f"to {24 / 1.5:.2f} ms" in item["gap"]
     assert items["speedup_vs_eager"]["met"] is None and "not measured" in items["speedup_vs_eager"]["gap"]
 
 

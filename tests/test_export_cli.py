@@ -120,3 +120,18 @@ def test_counts_table_matches_the_paper_rows():
     for line in body.values():
         assert " ok" in line, line  # visible params equal the paper's exactly (docs/design.md, Counts)
     assert "10,001,205" in body["CGTrack-T concat_se eg2"]
+
+
+def test_the_command_line_defaults_are_the_settings_defaults():
+    """cgtrack-export's option defaults and ExportSettings' (what export_model does without them) are one set."""
+    import dataclasses
+
+    from cgtrack_deploy.export.cli import command
+    from cgtrack_deploy.export.settings import ExportSettings
+
+    fields = {f.name: f.default for f in dataclasses.fields(ExportSettings) if f.init}
+    defaults = command.make_context("cgtrack-export", []).params  # every option at its default
+    shared = set(fields) & set(defaults)
+    assert {"fmt", "opset", "precision", "calibration_frames", "gate_clips", "fallback_blocks"} <= shared
+    assert {name: defaults[name] for name in shared} == {name: fields[name] for name in shared}
+    assert defaults["gate_p5"] == fields["gate_thresholds"].min_p5_iou

@@ -159,7 +159,7 @@ def markdown(data: Dict) -> str:
     lines += styles_section(data.get("accuracy_styles"), files)
     lines += study_section(data.get("calibration_study"))
     lines += size_section(data.get("sizes"))
-    lines += [data["notes"]] if data.get("notes") else []
+    lines += ["", data["notes"].strip()] if data.get("notes") else []
     return "\n".join(lines) + "\n"
 
 

@@ -26,13 +26,15 @@ POOLED_LIBRARIES = ("numpy", "onnxruntime", "openvino", "torch")  # libraries th
 _loaded_before_init: List[str] = []
 
 
-def _start_worker(threads: int) -> None:
+def _start_worker(threads: int, check_pools: bool = True) -> None:
     """Executor initializer, in the worker process: its thread count, and Ctrl-C left to the parent (which ends
-    its workers itself)."""
+    its workers itself). check_pools=False: the work sizes its pools itself (an onnxruntime session's explicit
+    thread count), so libraries the parent's main module imported before this ran are harmless."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for name in THREAD_ENV_VARS:
         os.environ[name] = str(threads)
-    _loaded_before_init[:] = [name for name in POOLED_LIBRARIES if name in sys.modules]
+    loaded = [name for name in POOLED_LIBRARIES if name in sys.modules]
+    _loaded_before_init[:] = loaded if check_pools else []
 
 
 def _call(fn: Callable, args: tuple):
@@ -84,10 +86,14 @@ class Worker:
 
 
 @contextlib.contextmanager
-def worker(threads: int, label: str) -> Iterator[Worker]:
-    """A worker process with `threads` threads; it is ended when the block exits, at once on an error."""
+def worker(threads: int, label: str, check_pools: bool = True) -> Iterator[Worker]:
+    """A worker process with `threads` threads; it is ended when the block exits, at once on an error.
+    check_pools: as for _start_worker."""
     pool = ProcessPoolExecutor(
-        max_workers=1, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker, initargs=(threads,)
+        max_workers=1,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_start_worker,
+        initargs=(threads, check_pools),
     )
     try:
         yield Worker(pool, label)

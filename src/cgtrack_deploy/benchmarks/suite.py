@@ -28,10 +28,19 @@ from .parity import compare_outputs
 from .processes import peak_rss_mb, run_once, worker
 from .reference import export_files
 from .targets import evaluate_targets
-from .timing import REFERENCE_RUNTIME, Backend, ModelFile, make_crops, open_backend, summarize, time_batch
+from .timing import (
+    REFERENCE_RUNTIME,
+    REWARM_CALLS,
+    Backend,
+    ModelFile,
+    make_crops,
+    open_backend,
+    round_sizes,
+    summarize,
+    time_batch,
+)
 from .tracker_fps import tracker_fps
 
-REWARM_CALLS = 2
 PROFILE_RUNS = 50
 
 Log = Callable[[str], None]
@@ -232,12 +241,6 @@ def backends_for(runtimes: List[str], files: List[ModelFile], given: bool) -> Li
             )
         backends += [Backend(runtime.name, f) for f in readable]
     return backends
-
-
-def round_sizes(runs: int, rounds: int) -> List[int]:
-    """Split `runs` timed calls into at most `rounds` near-equal batches."""
-    rounds = max(1, min(rounds, runs))
-    return [runs // rounds + (1 if i < runs % rounds else 0) for i in range(rounds)]
 
 
 def check_reference_weights(backends: List[Backend], opened: Dict[str, dict], contract) -> None:

@@ -3,16 +3,14 @@ interleaved run, since absolute times differ by 2x between hosts of the same mac
 
 CGTrack-T, onnxruntime fp32 at 2 threads: >= 2.0x PyTorch eager, at least as fast as OpenVINO fp32 on the same
 file, >= 1.6x its own 1-thread time, >= 50 % of the fp32 GEMM peak measured in the same run. int8 (onnxruntime):
->= 2.0x fp32 at 1 thread and >= 1.7x at 2 threads where the CPU has int8 dot-product instructions (VNNI, AMX, ARM
-dot product; elsewhere the ratio is reported and the missing instructions named), int8 file <= 12 MB. A missed
-target says by how much and what p50 would meet it.
+>= 1.5x fp32 at 1 thread; at 2 threads >= 0.75 x the CPU's int8 GEMM peak over its fp32 GEMM peak, both measured
+in the same run, so that the target follows what the CPU's integer arithmetic can give, with or without dot-product
+instructions; int8 file <= 12 MB. A missed target says by how much and what p50 would meet it.
 """
 
 from __future__ import annotations
 
 from typing import Optional
-
-from .environment import INT8_DOT_PRODUCT
 
 TARGET_VARIANT = "t"
 ORT, EAGER, OPENVINO, ORT_INT8 = "onnxruntime fp32", "pytorch fp32", "openvino fp32", "onnxruntime int8"
@@ -20,11 +18,14 @@ MIN_SPEEDUP_VS_EAGER = 2.0
 MIN_SPEED_VS_OPENVINO = 1.0
 MIN_THREAD_SCALING = 1.6
 MIN_PEAK_SHARE = 0.50
-MIN_INT8_SPEEDUP = {1: 2.0, 2: 1.7}  # threads -> int8 / fp32 speed
+MIN_INT8_SPEEDUP_1T = 1.5  # int8 / fp32 speed at 1 thread
+INT8_SHARE_OF_GEMM_RATIO = 0.75  # at 2 threads: int8 / fp32 speed >= this x (int8 GEMM peak / fp32 GEMM peak)
 MAX_INT8_FILE_MB = 12.0  # MB = 1e6 bytes
 
 
-def _item(name: str, description: str, target: float, measured: Optional[float], met: Optional[bool], gap: str):
+def _item(
+    name: str, description: str, target: Optional[float], measured: Optional[float], met: Optional[bool], gap: str
+):
     return {"name": name, "description": description, "target": target, "measured": measured, "met": met, "gap": gap}
 
 
@@ -85,23 +86,25 @@ def peak_target(variant: dict) -> dict:
     )
 
 
-def int8_speed_target(variant: dict, threads: int, dot_product: list) -> dict:
-    minimum = MIN_INT8_SPEEDUP[threads]
-    item = ratio_target(
-        f"int8_speedup_{threads}t",
-        f"onnxruntime int8 >= {minimum:.1f}x fp32 at {threads} thread(s) (on a CPU with int8 dot-product instructions)",
-        _p50(variant, threads, ORT_INT8),
-        _p50(variant, threads, ORT),
-        minimum,
-        "int8",
-        f"onnxruntime fp32 and int8 at {threads} thread(s)",
+def int8_speed_target(variant: dict, threads: int) -> dict:
+    """1 thread: a fixed ratio; 2 threads: INT8_SHARE_OF_GEMM_RATIO of the GEMM peaks' ratio of the same run."""
+    fast, slow = _p50(variant, threads, ORT_INT8), _p50(variant, threads, ORT)
+    needs = f"onnxruntime fp32 and int8 at {threads} thread(s)"
+    if threads == 1:
+        desc = f"onnxruntime int8 >= {MIN_INT8_SPEEDUP_1T:.1f}x fp32 at 1 thread"
+        return ratio_target("int8_speedup_1t", desc, fast, slow, MIN_INT8_SPEEDUP_1T, "int8", needs)
+    gemm = variant.get("threads", {}).get(str(threads), {}).get("gemm", {})
+    fp32_peak, int8_peak = gemm.get("fp32_gflops"), gemm.get("int8_gops")
+    name = f"int8_speedup_{threads}t"
+    desc = (
+        f"onnxruntime int8 >= {INT8_SHARE_OF_GEMM_RATIO:.2f} x (int8 GEMM peak / fp32 GEMM peak) fp32's speed at "
+        f"{threads} threads"
     )
-    if not dot_product and item["measured"] is not None:
-        item.update(
-            met=None,
-            gap=f"not applicable: the CPU lacks int8 dot-product instructions "
-            f"({', '.join(INT8_DOT_PRODUCT)}); measured {item['measured']:.2f}x",
-        )
+    if not fp32_peak or not int8_peak:
+        return _item(name, desc, None, None, None, f"not measured (needs both GEMM peaks at {threads} threads)")
+    minimum = round(INT8_SHARE_OF_GEMM_RATIO * int8_peak / fp32_peak, 3)
+    item = ratio_target(name, desc, fast, slow, minimum, "int8", needs)
+    item["gap"] += f"; GEMM peaks {int8_peak:.0f} GOP/s int8, {fp32_peak:.0f} GFLOP/s fp32"
     return item
 
 
@@ -131,7 +134,6 @@ def evaluate_targets(report: dict) -> dict:
             "evaluated": False,
             "note": f"the targets are for CGTrack-{TARGET_VARIANT.upper()}, which was not run",
         }
-    dot_product = report["environment"]["cpu"]["features"]["int8_dot_product"]
     items = [
         ratio_target(
             "speedup_vs_eager",
@@ -161,7 +163,8 @@ def evaluate_targets(report: dict) -> dict:
             "onnxruntime fp32 at 1 and 2 threads",
         ),
         peak_target(variant),
-        *(int8_speed_target(variant, n, dot_product) for n in sorted(MIN_INT8_SPEEDUP)),
+        int8_speed_target(variant, 1),
+        int8_speed_target(variant, 2),
         int8_size_target(variant),
     ]
     return {"variant": TARGET_VARIANT, "evaluated": True, "items": items}

@@ -99,6 +99,15 @@ def summarize(times_s: Sequence[float]) -> dict:
     return summary
 
 
+REWARM_CALLS = 2  # untimed calls before every batch after the first: the caches went cold while the others ran
+
+
+def round_sizes(runs: int, rounds: int) -> List[int]:
+    """Split `runs` timed calls into at most `rounds` near-equal batches."""
+    rounds = max(1, min(rounds, runs))
+    return [runs // rounds + (1 if i < runs % rounds else 0) for i in range(rounds)]
+
+
 def time_calls(
     calls: Mapping[str, Callable[..., object]],
     runs: int,

@@ -32,6 +32,12 @@ TIMING_THREADS = 1  # the rounds, for each fp32 block's cost
 SPEED_THREADS = (1, 2)  # the written file against fp32, at cgtrack-bench's thread counts
 
 
+# Blocks the fallback cuts the candidates into. Measured on the trained CGTrack-T (docs/precision.md, Fallback):
+# 8 blocks keep 26 nodes in fp32 (1.47x fp32's speed at 1 thread on a Zen 5 EPYC), 32 keep 7 (1.53x) with the
+# held-out styles' same-state p5 0.961 against 0.988; 16 keep 6 (1.63x) but leave p5 0.922.
+DEFAULT_FALLBACK_BLOCKS = 32
+
+
 @dataclass(frozen=True)
 class Int8Settings:
     calibration: str = "synthetic"  # a calibration source (cgtrack_deploy.export.calibration.parse_source)
@@ -42,7 +48,7 @@ class Int8Settings:
     gate_on: Optional[str] = None  # footage the gate tracks besides the synthetic clips (a calibration source)
     gate_user_frames: int = 150  # frames per clip of the user's footage
     thresholds: GateThresholds = GateThresholds()
-    blocks: int = 8
+    blocks: int = DEFAULT_FALLBACK_BLOCKS
     probe_pairs: int = 16  # calibration pairs on which each block's harm is measured
     timing_rounds: int = 40
 

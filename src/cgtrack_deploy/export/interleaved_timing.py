@@ -1,32 +1,57 @@
-"""Relative speed of a few ONNX files, timed in one interleaved run (call i of every file, then call i + 1).
+"""Relative speed of a few ONNX files as cgtrack-bench measures it: each file in its own worker process, timed
+in interleaved rounds (a batch of file A's calls, then one of B's, ...).
 
-Interleaving spreads the other load of a shared machine over all files alike, so the ratios hold up where the
-absolute times do not; the absolute times and the load average are reported beside them as measured.
+One process per file is how a tracker runs (one network per process) and how the bench times, so the export
+summary states the bench's ratio, not that of two sessions sharing one process and its cores. Interleaving spreads
+the other load of a shared machine over all files alike, so the ratios hold up where the absolute times do not;
+the absolute times and the load average are reported beside them as measured.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
-from typing import Dict, Mapping
+from typing import Any, Dict, List, Mapping
 
 import numpy as np
 
-from cgtrack_deploy.benchmarks.timing import time_calls
-from cgtrack_deploy.runtimes.ort_network import make_session, session_options
+from cgtrack_deploy.benchmarks.processes import Worker, worker
+from cgtrack_deploy.benchmarks.timing import REWARM_CALLS, round_sizes, time_calls
 
 WARMUP_CALLS = 2
+TIMING_BATCHES = 5  # interleaved rounds the timed calls of each file are split into
+
+_held: Dict[str, Any] = {}  # worker side: the one session this process times
 
 
 def median_ms(
     files: Mapping[str, str | os.PathLike], feed: Dict[str, np.ndarray], rounds: int = 15, threads: int = 1
 ) -> Dict[str, float]:
-    """{label: median milliseconds per network call} over `rounds` interleaved calls of each file."""
-    sessions = {
-        label: make_session(os.fspath(path), session_options(threads), os.fspath(path)) for label, path in files.items()
-    }
-    calls = {label: session.run for label, session in sessions.items()}
-    times = time_calls(calls, rounds, warmup=WARMUP_CALLS, arguments=[(None, feed)])
+    """{label: median milliseconds per network call} over `rounds` timed calls of each file, each file in its own
+    worker process with `threads` threads, the calls interleaved in up to TIMING_BATCHES batches."""
+    with contextlib.ExitStack() as stack:
+        workers: Dict[str, Worker] = {}
+        for label, path in files.items():
+            name = f"timing {label} ({threads} thread(s))"
+            workers[label] = stack.enter_context(worker(threads, name, check_pools=False))
+            workers[label].call(_open_session, os.fspath(path), threads, feed)
+        times: Dict[str, List[float]] = {label: [] for label in workers}
+        for i, size in enumerate(round_sizes(rounds, TIMING_BATCHES)):
+            for label, w in workers.items():
+                times[label] += w.call(_time_session, WARMUP_CALLS if i == 0 else REWARM_CALLS, size)
     return {label: 1e3 * float(np.median(values)) for label, values in times.items()}
+
+
+def _open_session(path: str, threads: int, feed: Dict[str, np.ndarray]) -> None:
+    """Worker side: the file's session with the runtime's own options (runtimes.ort_network), kept for timing."""
+    from cgtrack_deploy.runtimes.ort_network import make_session, session_options
+
+    _held.update(session=make_session(path, session_options(threads), path), feed=feed)
+
+
+def _time_session(warmup: int, runs: int) -> List[float]:
+    """Worker side: `warmup` untimed calls, then the call times (s) of `runs` calls of the held session."""
+    return time_calls({"held": _held["session"].run}, runs, warmup, [(None, _held["feed"])])["held"]
 
 
 def cpu_summary() -> Dict[str, object]:

@@ -16,7 +16,7 @@ from cgtrack_deploy.errors import InputError
 from . import reduced_precision
 from .calibration import CalibrationSource, parse_source
 from .formats import ExportFormat, check_export_args, default_output_name
-from .int8_fallback import Int8Settings
+from .int8_fallback import DEFAULT_FALLBACK_BLOCKS, Int8Settings
 from .precision_gate import GateThresholds
 from .quantize import QuantOptions
 
@@ -48,7 +48,7 @@ class ExportSettings:
     gate_thresholds: GateThresholds = GateThresholds()
     gate_on: Optional[str] = None
     gate_user_frames: int = 150
-    fallback_blocks: int = 8
+    fallback_blocks: int = DEFAULT_FALLBACK_BLOCKS
     # what the checks derive, kept so that nothing is parsed twice
     export_format: ExportFormat = field(init=False, repr=False, compare=False)
     int8: Optional[Int8Settings] = field(init=False, repr=False, compare=False)

@@ -30,7 +30,8 @@ REASON = unavailable_reason()
 needs_cluster = pytest.mark.skipif(REASON is not None, reason=REASON or "")
 
 SHORT = ["uav6", "uav2", "uav5"]  # 40 frames each
-LONG = ["bike1", "bike2", "bike3"]  # 400 frames each: long enough to be interrupted mid-sequence
+LONG = ["bike1", "bike2", "bike3"]
+LONG_FRAMES = 1000  # each: long enough to be interrupted mid-sequence (400 ran out in 0.6 s on a Zen 5)
 WAIT_S = 60  # bound on every wait for the cluster
 
 
@@ -204,7 +205,7 @@ def test_a_node_that_cannot_see_the_dataset_is_named_before_the_run(cluster, sho
 @pytest.fixture(scope="module")
 def long(tmp_path_factory, red_onnx):
     work = tmp_path_factory.mktemp("long")
-    root = _dataset(work / "data", LONG, 400)
+    root = _dataset(work / "data", LONG, LONG_FRAMES)
     return root, _local(red_onnx, root, LONG, work / "local")
 
 

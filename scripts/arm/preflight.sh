@@ -1,16 +1,19 @@
 #!/usr/bin/env bash
-# Can the ARM check run here? Installs what it needs where it may (root, Debian): mmdebstrap, qemu-user-static,
-# binfmt_misc mounted and qemu-aarch64 registered with the F flag (so chroots need no qemu binary inside). Prints
-# the reason and exits 1 when it cannot.
+# Can the ARM check run here? Installs what it needs where it may (root, Debian): mmdebstrap, qemu-user-static and
+# arch-test (mmdebstrap needs it for a foreign architecture; it is only a Recommends of mmdebstrap), binfmt_misc
+# mounted and qemu-aarch64 registered with the F flag (so chroots need no qemu binary inside). Prints the reason
+# and exits 1 when it cannot.
 set -uo pipefail
 no() { echo "$*"; exit 1; }
 [ "$(uname -m)" = x86_64 ] || no "this host is $(uname -m), the check emulates arm64 on x86_64"
 [ "$(id -u)" -eq 0 ] || no "not root (needs chroot, mounts and binfmt_misc)"
 command -v unshare >/dev/null || no "unshare (util-linux) missing"
-if ! command -v mmdebstrap >/dev/null || ! command -v qemu-aarch64-static >/dev/null; then
-    command -v apt-get >/dev/null || no "mmdebstrap or qemu-user-static missing and no apt-get to install them"
+if ! command -v mmdebstrap >/dev/null || ! command -v qemu-aarch64-static >/dev/null || ! command -v arch-test >/dev/null
+then
+    command -v apt-get >/dev/null || no "mmdebstrap, qemu-user-static or arch-test missing and no apt-get to install them"
+    apt-get update -q >/dev/null 2>&1
     DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends mmdebstrap qemu-user-static \
-        >/dev/null 2>&1 || no "apt-get could not install mmdebstrap and qemu-user-static"
+        arch-test >/dev/null 2>&1 || no "apt-get could not install mmdebstrap, qemu-user-static and arch-test"
 fi
 BINFMT=/proc/sys/fs/binfmt_misc
 [ -e "$BINFMT/register" ] || mount -t binfmt_misc none "$BINFMT" 2>/dev/null \

@@ -127,7 +127,7 @@ def _random_weights_banner(variant: str, seed: int) -> str:
 @click.option(
     "--fallback-blocks",
     type=int,
-    default=32,
+    default=8,
     show_default=True,
     help="int8: blocks of nodes whose harm is measured and which are kept in fp32, worst first, until "
     "the gate passes (1: no fallback).",

@@ -33,9 +33,10 @@ SPEED_THREADS = (1, 2)  # the written file against fp32, at cgtrack-bench's thre
 
 
 # Blocks the fallback cuts the candidates into. Measured on the trained CGTrack-T (docs/precision.md, Fallback):
-# 8 blocks keep 26 nodes in fp32 (1.47x fp32's speed at 1 thread on a Zen 5 EPYC), 32 keep 7 (1.53x) with the
-# held-out styles' same-state p5 0.961 against 0.988; 16 keep 6 (1.63x) but leave p5 0.922.
-DEFAULT_FALLBACK_BLOCKS = 32
+# 8 blocks keep 26 nodes in fp32 (1.44-1.49x fp32's speed at 1 thread on a Zen 5 EPYC); 32 keep 7 (1.53-1.57x),
+# but under onnxruntime 1.18, the oldest supported, that file's boxes move 1.47 px on its own self-test, against
+# a 1.5 px tolerance, so a file made with 32 blocks is close to being refused where an older runtime runs it.
+DEFAULT_FALLBACK_BLOCKS = 8
 
 
 @dataclass(frozen=True)

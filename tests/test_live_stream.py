@@ -115,11 +115,22 @@ class Consumer:
         return self.seen
 
 
-def initialise_on_first_frame(live, gt):
+def initialise_on_first_frame(live, gt, max_tries=10):
+    """Start the track on the ground truth of the frame it starts on. An init applies from the next frame the loop
+    takes, which under load can be several frames after the one whose box was given (the newest frame is taken,
+    and the target moves 4-5 px a frame), so an init that landed more than 2 frames late is given again."""
+    given = []  # the stamp of the frame whose box each init gave
+
     def on_record(record):
-        if record.get("seq") is not None and live.state == "idle" and not getattr(live, "_test_init", False):
-            live._test_init = True
-            live.init(_gt_box(gt, live))
+        stamp = streams.read_stamp(live.frame) if record.get("seq") is not None else None
+        if stamp is None or len(given) > max_tries or given and given[-1] is None:
+            return
+        if given and stamp - given[-1] <= 2:
+            given.append(None)  # started close enough to the frame its box came from: done
+            return
+        if live.state == "idle" or given:
+            given.append(stamp)
+            live.init(gt[stamp])
 
     return on_record
 

@@ -30,14 +30,13 @@ from .reference import export_files
 from .targets import evaluate_targets
 from .timing import (
     REFERENCE_RUNTIME,
-    REWARM_CALLS,
     Backend,
     ModelFile,
     make_crops,
     open_backend,
     round_sizes,
     summarize,
-    time_batch,
+    time_in_rounds,
 )
 from .tracker_fps import tracker_fps
 
@@ -260,8 +259,8 @@ def time_interleaved(
     settings: SuiteSettings, backends: List[Backend], contract, threads: int, runs: int, crops, log: Log
 ) -> Tuple[Dict[str, dict], Dict[str, str]]:
     """Every backend in its own worker process, timed in rounds (A's batch, then B's, ...) so that load from other
-    processes on a shared machine falls on all alike. A backend's first batch follows its full warm-up, later ones
-    REWARM_CALLS untimed calls (its caches went cold while the others ran).
+    processes on a shared machine falls on all alike (timing.time_in_rounds: a backend's first batch follows its
+    full warm-up, later ones a short re-warm).
 
     Returns the timed backends' results and, by label, why a backend was refused (its file's self-test fails
     under that runtime)."""
@@ -291,12 +290,7 @@ def time_interleaved(
             f"[{contract.variant} @{threads}t] {settings.warmup} warm-up + {runs} timed runs each, in {len(sizes)} "
             f"interleaved rounds"
         )
-        times: Dict[str, List[float]] = {label: [] for label in workers}
-        for i, size in enumerate(sizes):
-            for label, w in workers.items():
-                times[label] += w.call(
-                    time_batch, settings.warmup if i == 0 else min(REWARM_CALLS, settings.warmup), size
-                )
+        times = time_in_rounds(workers, runs, settings.rounds, settings.warmup)
         for label, w in workers.items():
             results[label].update(
                 latency=summarize(times[label]),

@@ -162,7 +162,7 @@ def open_backend(backend: Backend, threads: int, crops: Dict[str, np.ndarray]) -
     start = time.perf_counter()
     outputs = [network(t, s) for t, s in inputs]
     first_calls_s = time.perf_counter() - start
-    _held.update(network=network, inputs=inputs, timed=0)
+    hold(network, inputs)
     return {
         "describe": network.describe(),
         "weights": network.contract.weights,
@@ -172,8 +172,25 @@ def open_backend(backend: Backend, threads: int, crops: Dict[str, np.ndarray]) -
     }
 
 
+def hold(call: Callable[..., object], arguments: Sequence[tuple]) -> None:
+    """Worker side: keep `call` and the arguments it cycles through for time_batch."""
+    _held.update(network=call, inputs=list(arguments), timed=0)
+
+
 def time_batch(warmup: int, runs: int) -> List[float]:
-    """Worker side: `warmup` untimed calls, then the call times (s) of `runs` calls of the held backend."""
+    """Worker side: `warmup` untimed calls, then the call times (s) of `runs` calls of the held call."""
     times = time_calls({"held": _held["network"]}, runs, warmup, _held["inputs"], start=_held["timed"])["held"]
     _held["timed"] += runs
+    return times
+
+
+def time_in_rounds(workers: Mapping[str, Any], runs: int, rounds: int, warmup: int) -> Dict[str, List[float]]:
+    """Parent side: {label: call times (s)} of `runs` calls of the call each worker process holds (hold), in at
+    most `rounds` interleaved batches (A's batch, then B's, ...) so that load from other processes on a shared
+    machine falls on all alike. The first batch follows `warmup` untimed calls, later ones REWARM_CALLS (their
+    caches went cold while the others ran)."""
+    times: Dict[str, List[float]] = {label: [] for label in workers}
+    for i, size in enumerate(round_sizes(runs, rounds)):
+        for label, w in workers.items():
+            times[label] += w.call(time_batch, warmup if i == 0 else min(REWARM_CALLS, warmup), size)
     return times

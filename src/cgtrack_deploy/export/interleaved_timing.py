@@ -11,17 +11,15 @@ from __future__ import annotations
 
 import contextlib
 import os
-from typing import Any, Dict, List, Mapping
+from typing import Dict, Mapping
 
 import numpy as np
 
 from cgtrack_deploy.benchmarks.processes import Worker, worker
-from cgtrack_deploy.benchmarks.timing import REWARM_CALLS, round_sizes, time_calls
+from cgtrack_deploy.benchmarks.timing import hold, time_in_rounds
 
 WARMUP_CALLS = 2
 TIMING_BATCHES = 5  # interleaved rounds the timed calls of each file are split into
-
-_held: Dict[str, Any] = {}  # worker side: the one session this process times
 
 
 def median_ms(
@@ -34,24 +32,17 @@ def median_ms(
         for label, path in files.items():
             name = f"timing {label} ({threads} thread(s))"
             workers[label] = stack.enter_context(worker(threads, name, check_pools=False))
-            workers[label].call(_open_session, os.fspath(path), threads, feed)
-        times: Dict[str, List[float]] = {label: [] for label in workers}
-        for i, size in enumerate(round_sizes(rounds, TIMING_BATCHES)):
-            for label, w in workers.items():
-                times[label] += w.call(_time_session, WARMUP_CALLS if i == 0 else REWARM_CALLS, size)
+            workers[label].call(_hold_session, os.fspath(path), threads, feed)
+        times = time_in_rounds(workers, rounds, TIMING_BATCHES, WARMUP_CALLS)
     return {label: 1e3 * float(np.median(values)) for label, values in times.items()}
 
 
-def _open_session(path: str, threads: int, feed: Dict[str, np.ndarray]) -> None:
-    """Worker side: the file's session with the runtime's own options (runtimes.ort_network), kept for timing."""
+def _hold_session(path: str, threads: int, feed: Dict[str, np.ndarray]) -> None:
+    """Worker side: the file's session with the runtime's own options (runtimes.ort_network), held for timing."""
     from cgtrack_deploy.runtimes.ort_network import make_session, session_options
 
-    _held.update(session=make_session(path, session_options(threads), path), feed=feed)
-
-
-def _time_session(warmup: int, runs: int) -> List[float]:
-    """Worker side: `warmup` untimed calls, then the call times (s) of `runs` calls of the held session."""
-    return time_calls({"held": _held["session"].run}, runs, warmup, [(None, _held["feed"])])["held"]
+    session = make_session(path, session_options(threads), path)
+    hold(session.run, [(None, feed)])
 
 
 def cpu_summary() -> Dict[str, object]:

@@ -249,14 +249,18 @@ def _red_square(band: str) -> np.ndarray:
     return patch
 
 
+def _scene(seed, n_frames):
+    """A 360x640 noise background, the target (band "h") and its look-alike (band "v"), and all-NaN boxes."""
+    background = np.random.default_rng(seed).integers(80, 140, (360, 640, 3), dtype=np.uint8)
+    return background, _red_square("h"), _red_square("v"), np.full((n_frames, 4), np.nan)
+
+
 def swap_clip(n_frames=150):
     """(frames, target boxes, NaN rows where the target is out of view): the target (band "h") glides right; at
     SWAP it vanishes and a look-alike (band "v") appears in its place and glides away to the left, where it stays;
     at BACK the target reappears far to the right, beyond any search crop holding the look-alike."""
-    rng = np.random.default_rng(5)
-    background = rng.integers(80, 140, (360, 640, 3), dtype=np.uint8)
-    target, lookalike = _red_square("h"), _red_square("v")
-    frames, boxes = [], np.full((n_frames, 4), np.nan)
+    background, target, lookalike, boxes = _scene(5, n_frames)
+    frames = []
     for t in range(n_frames):
         frame = background.copy()
         if t < SWAP:
@@ -442,10 +446,8 @@ def return_clip(n_frames=150):
     """(frames, target boxes, NaN where out of view): the target (band "h") glides left out of the frame; at RETURN
     it comes back at the far corner of the frame, while a look-alike (band "v"), the same red blob to the red
     detector, sits in the middle all along."""
-    rng = np.random.default_rng(7)
-    background = rng.integers(80, 140, (360, 640, 3), dtype=np.uint8)
-    target, lookalike = _red_square("h"), _red_square("v")
-    frames, boxes = [], np.full((n_frames, 4), np.nan)
+    background, target, lookalike, boxes = _scene(7, n_frames)
+    frames = []
     for t in range(n_frames):
         frame = background.copy()
         frame[20 : 20 + SIDE, 300 : 300 + SIDE] = lookalike

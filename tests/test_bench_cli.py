@@ -129,7 +129,8 @@ def test_red_model_run_times_both_runtimes_on_the_same_file(red_run, red_onnx):
         for n, run in variant["threads"].items()
     }
     assert items["speed_vs_openvino"]["measured"] == pytest.approx(
-        p50["2"]["openvino fp32"] / p50["2"]["onnxruntime fp32"], rel=1e-3
+        p50["2"]["openvino fp32"] / p50["2"]["onnxruntime fp32"],
+        abs=6e-4,  # the targets round to 3 decimals
     )
     assert items["thread_scaling"]["measured"] == pytest.approx(
         p50["1"]["onnxruntime fp32"] / p50["2"]["onnxruntime fp32"], rel=1e-3

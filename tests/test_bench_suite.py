@@ -106,8 +106,10 @@ def test_given_onnx_reference_rebuilt_from_its_metadata(tmp_path):
     # the zero fill keeps one attention-bias Add per attention block in the graph (LeViT: one per block of each
     # stage plus the two shrink-attention blocks), which a plain random init (all-zero tables) loses
     graph = onnx.load(str(path)).graph
-    constants = {i.name: list(i.dims) for i in graph.initializer}
-    bias_adds = [n for n in graph.node if n.op_type == "Add" and any(len(constants.get(i, [])) == 3 for i in n.input)]
+    # a bias is a 3-D initialiser, or the Gather that rebuilds one from its stored table (export.compact_storage)
+    biases = {i.name for i in graph.initializer if len(i.dims) == 3}
+    biases |= {n.output[0] for n in graph.node if n.op_type == "Gather" and n.input[0].endswith(".table")}
+    bias_adds = [n for n in graph.node if n.op_type == "Add" and biases & set(n.input)]
     assert len(bias_adds) == sum(VARIANTS["t"].depth) + 2
     data = bench(tmp_path, "--model", path, "--backends", "pytorch,onnxruntime")
     backends = data["variants"]["t"]["threads"]["1"]["backends"]

@@ -223,6 +223,34 @@ def test_int8_speed_at_two_threads_follows_the_gemm_peaks_of_the_same_run():
     assert unmeasured["met"] is None and "needs both GEMM peaks" in unmeasured["gap"]
 
 
+def test_int8_ceiling_at_two_threads_is_amdahls_bound_of_the_fp32_profile():
+    p50s = {2: {"onnxruntime fp32": 20.0, "onnxruntime int8": 10.0}}
+    rep_items = _report(p50s, peak=300.0, int8_peak=1200.0)
+    assert "ceiling" not in rep_items["int8_speedup_2t"]  # no profile, no ceiling
+    ops = [{"op": "Conv", "us_per_run": 6000.0}, {"op": "FusedMatMul", "us_per_run": 2000.0}]
+    ops += [{"op": "Softmax", "us_per_run": 1500.0}, {"op": "Add", "us_per_run": 500.0}]
+    # GEMM ratio 4: 8 ms of Conv/MatMul become 2 ms, the other 2 ms stay: 10 / 4 = 2.5x at best
+    ceiling = targets.gemm_ceiling({"ops": ops}, 4.0)
+    assert ceiling == {"gemm_share": 0.8, "speedup": 2.5}
+    rep = {
+        "variants": {
+            "t": {
+                "model": {"files": []},
+                "threads": {
+                    "2": {
+                        "backends": {label: _backend(ms, peak=300.0) for label, ms in p50s[2].items()},
+                        "gemm": {"fp32_gflops": 300.0, "int8_gops": 1200.0},
+                        "ort_profile": {"fp32": {"ops": ops}},
+                    }
+                },
+            }
+        },
+        "environment": {"cpu": {"features": {"int8_dot_product": [], "has": [], "lacks": []}}},
+    }
+    item = {i["name"]: i for i in targets.evaluate_targets(rep)["items"]}["int8_speedup_2t"]
+    assert item["ceiling"]["speedup"] == 2.5 and "this graph's ceiling 2.50x" in item["gap"] and "80%" in item["gap"]
+
+
 def test_int8_speed_is_judged_without_dot_product_instructions():
     items = _report({1: {"onnxruntime fp32": 24.0, "onnxruntime int8": 26.0}}, dot_product=())
     item = items["int8_speedup_1t"]

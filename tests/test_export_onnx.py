@@ -11,13 +11,14 @@ import dataclasses
 import os
 
 import numpy as np
+import onnxruntime as ort
 import pytest
 
 pytestmark = pytest.mark.torch
 onnx = pytest.importorskip("onnx")
 torch = pytest.importorskip("torch")
 
-from onnx import TensorProto, helper
+from onnx import TensorProto, helper, numpy_helper
 
 from cgtrack_deploy.atomic import check_output_path
 from cgtrack_deploy.errors import InputError, MetadataError, OutputPathError, ValidationError
@@ -58,20 +59,30 @@ def test_graph_inputs_outputs_opset_and_single_file(exported_sane_t):
     assert {o.domain or "": o.version for o in model.opset_import}[""] == 17
     assert not any(init.data_location == TensorProto.EXTERNAL for init in model.graph.initializer)
     assert sorted(os.listdir(path.parent)) == [path.name]  # no side files (external data, temp files)
-    weights = sum(int(np.prod(init.dims)) for init in model.graph.initializer)
-    assert path.stat().st_size >= 4 * weights and weights > 7_000_000  # fp32 weights are inside the file
+    weights = sum(numpy_helper.to_array(init).nbytes for init in model.graph.initializer)
+    assert path.stat().st_size >= weights > 28_000_000  # the weights are inside the file
     onnx.checker.check_model(str(path), full_check=True)
     assert report["exporter"] == "torch.onnx.export(dynamo=False)" and report["simplified"] is True
 
 
-def test_graph_has_no_batchnorm_constant_biases_and_shared_gate_and_context_convs(exported_sane_t, sane_t_model):
+def test_graph_has_no_batchnorm_constant_biases_and_shared_gate_and_context_convs(
+    exported_sane_t, sane_t_model, tmp_path
+):
     path, report = exported_sane_t
     model = onnx.load(str(path))
     ops = [n.op_type for n in model.graph.node]
     assert ops.count("BatchNormalization") == 0
     assert ops.count("Conv") == T_FUSED_CONVS == report["expected_convs"]
-    constants = onnx_export.constant_names(model)
-    assert not [n for n in model.graph.node if n.op_type.startswith("Gather") and n.input[0] in constants]
+    # the position biases are constants, stored as table + index (compact_storage) and folded at session load
+    gathers = [n for n in model.graph.node if n.op_type.startswith("Gather")]
+    assert len(gathers) == report["compact_storage"]["tables"] == 7  # the 4 of stage 3 are too small to encode
+    assert all(n.input[0].endswith(".table") and n.output[0].endswith("position_bias") for n in gathers)
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+    options.optimized_model_filepath = str(tmp_path / "folded.onnx")
+    ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    folded = onnx.load(str(tmp_path / "folded.onnx"))
+    assert not [n for n in folded.graph.node if n.op_type in ("Gather", "Cast")]
     # each EG level: gate and context are two 1x1 Convs of 3 groups (one per branch) reading the same input,
     # each with ratio * c_in outputs per branch
     inits = {i.name: list(i.dims) for i in model.graph.initializer}

@@ -1,5 +1,5 @@
 """Which nodes int8 quantises by kind (cgtrack_deploy.export.quantize, int8_kinds):
-by default every Conv, MatMul and Gemm;
+by default every Conv and Gemm, the activation MatMul staying fp32; with every kind, the MatMul too;
 narrowed to 1x1 convs and Gemm, the grouped and spatial convs and the activation MatMul stay fp32 and only the
 1x1 conv computes in int8."""
 
@@ -13,7 +13,7 @@ onnx = pytest.importorskip("onnx")
 
 from onnx import TensorProto, helper, numpy_helper
 
-from cgtrack_deploy.export.quantize import Quantiser, QuantOptions, node_kind
+from cgtrack_deploy.export.quantize import NODE_KINDS, Quantiser, QuantOptions, node_kind
 from helpers.int8_graph import int8_nodes
 
 
@@ -64,8 +64,14 @@ def test_pointwise_kinds_quantise_the_pointwise_conv_only(tmp_path):
     assert quantiser.fp32_for_speed() == ["grouped", "matmul", "spatial"]
     graph = onnx.load(str(quantiser.quantise(tmp_path / "int8.onnx"))).graph
     assert int8_nodes(graph) == {"point"}
+    (tmp_path / "default").mkdir()
+    default = Quantiser(tmp_path / "fp32.onnx", tmp_path / "default", feeds, QuantOptions())
+    assert default.candidates() == ["point", "spatial", "grouped"] and default.fp32_for_speed() == ["matmul"]
+    graph = onnx.load(str(default.quantise(tmp_path / "default.onnx"))).graph
+    assert int8_nodes(graph) >= {"point", "spatial", "grouped"}
+    assert not [n for n in graph.node if n.op_type == "QuantizeLinear" and n.input[0] == "y"]  # its output stays fp32
     (tmp_path / "all").mkdir()
-    every = Quantiser(tmp_path / "fp32.onnx", tmp_path / "all", feeds, QuantOptions())  # the default: every kind
+    every = Quantiser(tmp_path / "fp32.onnx", tmp_path / "all", feeds, QuantOptions(int8_kinds=NODE_KINDS))
     assert every.fp32_for_speed() == [] and every.candidates() == [
         "point",
         "spatial",

@@ -1,16 +1,18 @@
 #!/usr/bin/env bash
 # Export the trained CGTrack-T checkpoint $2 to fp32, int8 and fp16 ONNX files under $1 with this host's toolkit,
 # once per checkpoint, contract code (schema, self-test, variant table: what decides whether a file still loads)
-# and int8 choices (quantisation options and fallback: which nodes are int8, what decides how far other runtimes'
-# int8 arithmetic may move the boxes): the folder is named after their digest. Other exporter changes do not
-# re-export (minutes of CPU); the main suite tests the exporter. Prints the folder.
+# int8 choices (quantisation options and fallback: which nodes are int8, what decides how far other runtimes'
+# int8 arithmetic may move the boxes) and the files' storage (the graph other runtimes must fold at load): the
+# folder is named after their digest. Other exporter changes do not re-export (minutes of CPU); the main suite
+# tests the exporter. Prints the folder.
 set -euo pipefail
 CACHE=$1
 CHECKPOINT=$2
 cd "$(dirname "$0")/../.."
 key=$( (sha256sum "$CHECKPOINT" | cut -d' ' -f1
         sha256sum src/cgtrack_deploy/metadata.py src/cgtrack_deploy/selftest.py src/cgtrack_deploy/config.py \
-            src/cgtrack_deploy/export/quantize.py src/cgtrack_deploy/export/int8_fallback.py) \
+            src/cgtrack_deploy/export/quantize.py src/cgtrack_deploy/export/int8_fallback.py \
+            src/cgtrack_deploy/export/compact_storage.py src/cgtrack_deploy/export/onnx_export.py) \
         | sha256sum | cut -c1-16)
 OUT=$CACHE/models-$key
 mkdir -p "$CACHE"

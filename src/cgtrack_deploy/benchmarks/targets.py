@@ -21,6 +21,7 @@ MIN_PEAK_SHARE = 0.50
 MIN_INT8_SPEEDUP_1T = 1.5  # int8 / fp32 speed at 1 thread
 INT8_SHARE_OF_GEMM_RATIO = 0.75  # at 2 threads: int8 / fp32 speed >= this x (int8 GEMM peak / fp32 GEMM peak)
 MAX_INT8_FILE_MB = 12.0  # MB = 1e6 bytes
+GEMM_OPS = ("Conv", "FusedConv", "MatMul", "FusedMatMul", "Gemm")  # fp32 kernels int8 replaces with integer GEMMs
 
 
 def _item(
@@ -105,7 +106,26 @@ def int8_speed_target(variant: dict, threads: int) -> dict:
     minimum = round(INT8_SHARE_OF_GEMM_RATIO * int8_peak / fp32_peak, 3)
     item = ratio_target(name, desc, fast, slow, minimum, "int8", needs)
     item["gap"] += f"; GEMM peaks {int8_peak:.0f} GOP/s int8, {fp32_peak:.0f} GFLOP/s fp32"
+    profile = variant["threads"][str(threads)].get("ort_profile", {}).get("fp32")
+    if profile:
+        ceiling = gemm_ceiling(profile, int8_peak / fp32_peak)
+        item["ceiling"] = ceiling
+        item["gap"] += (
+            f"; this graph's ceiling {ceiling['speedup']:.2f}x (its Conv/MatMul kernels, {ceiling['gemm_share']:.0%} "
+            f"of fp32's kernel time, at the GEMM peaks' ratio; the rest as in fp32)"
+        )
     return item
+
+
+def gemm_ceiling(fp32_profile: dict, gemm_ratio: float) -> dict:
+    """The int8 speed-up an fp32 profile allows if every Conv/MatMul/Gemm kernel ran `gemm_ratio` times faster and
+    every other kernel as in fp32, with no Q/DQ cost: Amdahl's bound for quantising only the compute."""
+    total = sum(op["us_per_run"] for op in fp32_profile["ops"])
+    gemm = sum(op["us_per_run"] for op in fp32_profile["ops"] if op["op"] in GEMM_OPS)
+    return {
+        "gemm_share": round(gemm / total, 4),
+        "speedup": round(total / (gemm / gemm_ratio + total - gemm), 3),
+    }
 
 
 def int8_size_target(variant: dict) -> dict:

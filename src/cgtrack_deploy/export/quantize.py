@@ -24,6 +24,7 @@ from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod, Q
 from onnxruntime.quantization.shape_inference import quant_pre_process
 
 from ..errors import InputError
+from . import compact_storage
 
 METHODS = {
     "minmax": CalibrationMethod.MinMax,
@@ -32,6 +33,7 @@ METHODS = {
 }
 QUANT_TYPES = {"uint8": QuantType.QUInt8, "int8": QuantType.QInt8}
 NODE_KINDS = ("pointwise_conv", "spatial_conv", "grouped_conv", "matmul", "gemm")
+DEFAULT_INT8_KINDS = ("pointwise_conv", "spatial_conv", "grouped_conv", "gemm")
 FORMATS = {"QDQ": QuantFormat.QDQ, "QOperator": QuantFormat.QOperator}
 
 
@@ -52,9 +54,11 @@ class QuantOptions:
     percentile: float = 99.999  # method "percentile" only
     moving_average: bool = False  # method "minmax" only: CalibMovingAverage
     quant_format: str = "QDQ"
-    # all kinds: ("pointwise_conv", "gemm"), the kinds whose int8 kernels profiled faster, gave the same end-to-end
-    # speed in cgtrack-bench and a file 7 MB larger (docs/precision.md, int8 speed)
-    int8_kinds: Tuple[str, ...] = NODE_KINDS
+    # every kind but the attention MatMuls (activation x activation): in int8 their operands are quantised after the
+    # head Split and transposed (QLinearMatMul has no transA/transB), which on a Zen 5 EPYC cost more than the
+    # integer products save (docs/precision.md, int8 speed). Only 1x1 convs and Gemm, the kinds whose int8 kernels
+    # profiled faster on a Zen 2, gave the same end-to-end speed there and a file 7 MB larger.
+    int8_kinds: Tuple[str, ...] = DEFAULT_INT8_KINDS
 
     def __post_init__(self):
         unknown = [k for k in self.int8_kinds if k not in NODE_KINDS]
@@ -164,6 +168,10 @@ class Quantiser:
                 )
         finally:
             logger.setLevel(level)
+        model = onnx.load(str(output))
+        compact_storage.compact_lossless(model)
+        compact_storage.fp16_weights(model)
+        onnx.save_model(model, str(output), save_as_external_data=False)
         return Path(output)
 
 

@@ -15,7 +15,7 @@ import onnxruntime
 
 from cgtrack_deploy.metadata import ModelContract
 
-from . import calibration, interleaved_timing
+from . import calibration, compact_storage, interleaved_timing
 from .int8_fallback import Int8Result, Int8Settings, quantise_gated
 from .precision_gate import GateSet, format_figures, gate_clips
 from .quantize import Quantiser
@@ -74,6 +74,7 @@ def int8_step(
         "quantisation": {
             "tool": f"onnxruntime.quantization.quantize_static (onnxruntime {onnxruntime.__version__})",
             **settings.options.to_dict(),
+            "storage": list(compact_storage.INT8_STORAGE),
         },
     }
     result = None

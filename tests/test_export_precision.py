@@ -167,6 +167,7 @@ def test_int8_contract_says_what_the_file_is(int8_unchecked):
     options = details["quantisation"]
     assert options["format"] == "QDQ" and options["per_channel"] and options["weight_symmetric"]
     assert options["weight_type"] == "int8" and options["op_types"] == ["Conv", "MatMul", "Gemm"]
+    assert "matmul" not in options["int8_kinds"] and len(options["storage"]) == 3
     assert details["fp32_nodes"] == [] and details["gate"] == {"checked": False}
     ops = {n.op_type for n in onnx.load(str(path)).graph.node}
     assert {"QuantizeLinear", "DequantizeLinear"} <= ops

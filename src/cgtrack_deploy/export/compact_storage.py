@@ -7,7 +7,7 @@ original fp32 tensors once, when the session is made; the calls then run the sam
 - `encode_repeated_columns`: a float constant whose columns along axis 0 take few distinct values is stored as
   the table of its distinct columns and a uint16 index into it; `Cast` + `Gather` rebuild it, bit for bit. The
   attention position biases (heads x N_q x N_k, at most 560 distinct offsets: docs/design.md) are 4.7 MB in
-  fp32 and 0.5 MB so.
+  fp32 and 0.3 MB so.
 - `dedupe_initializers`: initialisers equal in type, shape and bytes (the index of each attention geometry, the
   Q/DQ scales quantisation writes once per reader) are stored once.
 - `fp16_weights`: the fp32 weights of the Conv/MatMul/Gemm nodes an int8 file keeps in fp32 are stored in fp16

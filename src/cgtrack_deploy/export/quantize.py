@@ -41,6 +41,8 @@ FORMATS = {"QDQ": QuantFormat.QDQ, "QOperator": QuantFormat.QOperator}
 class QuantOptions:
     """The choices handed to quantize_static; stored as they are in the file's precision_details."""
 
+    # percentile 99.999 tracked closer on held-out styles on a Zen 5, but its file failed its own self-test under
+    # onnxruntime 1.18 by 10.5 px (docs/precision.md, Calibration choices)
     method: str = "minmax"
     op_types: Tuple[str, ...] = ("Conv", "MatMul", "Gemm")
     activation_type: str = "uint8"

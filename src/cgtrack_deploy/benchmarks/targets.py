@@ -94,8 +94,8 @@ def int8_speed_target(variant: dict, threads: int) -> dict:
     if threads == 1:
         desc = f"onnxruntime int8 >= {MIN_INT8_SPEEDUP_1T:.1f}x fp32 at 1 thread"
         return ratio_target("int8_speedup_1t", desc, fast, slow, MIN_INT8_SPEEDUP_1T, "int8", needs)
-    gemm = variant.get("threads", {}).get(str(threads), {}).get("gemm", {})
-    fp32_peak, int8_peak = gemm.get("fp32_gflops"), gemm.get("int8_gops")
+    run = variant.get("threads", {}).get(str(threads), {})
+    fp32_peak, int8_peak = run.get("gemm", {}).get("fp32_gflops"), run.get("gemm", {}).get("int8_gops")
     name = f"int8_speedup_{threads}t"
     desc = (
         f"onnxruntime int8 >= {INT8_SHARE_OF_GEMM_RATIO:.2f} x (int8 GEMM peak / fp32 GEMM peak) fp32's speed at "
@@ -103,12 +103,13 @@ def int8_speed_target(variant: dict, threads: int) -> dict:
     )
     if not fp32_peak or not int8_peak:
         return _item(name, desc, None, None, None, f"not measured (needs both GEMM peaks at {threads} threads)")
-    minimum = round(INT8_SHARE_OF_GEMM_RATIO * int8_peak / fp32_peak, 3)
+    gemm_ratio = int8_peak / fp32_peak
+    minimum = round(INT8_SHARE_OF_GEMM_RATIO * gemm_ratio, 3)
     item = ratio_target(name, desc, fast, slow, minimum, "int8", needs)
     item["gap"] += f"; GEMM peaks {int8_peak:.0f} GOP/s int8, {fp32_peak:.0f} GFLOP/s fp32"
-    profile = variant["threads"][str(threads)].get("ort_profile", {}).get("fp32")
+    profile = run.get("ort_profile", {}).get("fp32")
     if profile:
-        ceiling = gemm_ceiling(profile, int8_peak / fp32_peak)
+        ceiling = gemm_ceiling(profile, gemm_ratio)
         item["ceiling"] = ceiling
         item["gap"] += (
             f"; this graph's ceiling {ceiling['speedup']:.2f}x (its Conv/MatMul kernels, {ceiling['gemm_share']:.0%} "

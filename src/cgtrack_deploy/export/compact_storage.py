@@ -22,7 +22,6 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-INT8_STORAGE = ("repeated columns as table + index", "duplicate initialisers once", "fp32 nodes' weights in fp16")
 MIN_ELEMENTS = 4096  # smaller constants are not worth three extra nodes
 MAX_TABLE_FRACTION = 0.25  # encode only where the table and index are under a quarter of the tensor
 FLOATS = (TensorProto.FLOAT, TensorProto.FLOAT16)
@@ -35,6 +34,11 @@ def _readers(graph: onnx.GraphProto) -> Dict[str, List[onnx.NodeProto]]:
         for name in node.input:
             readers.setdefault(name, []).append(node)
     return readers
+
+
+def _is_weight(node: onnx.NodeProto, name: str) -> bool:
+    """Whether `name` is the weight input of `node` (a Conv/MatMul/Gemm)."""
+    return WEIGHT_OPS.get(node.op_type) == list(node.input).index(name)
 
 
 def _replace(graph: onnx.GraphProto, old: TensorProto, new: List[TensorProto], nodes: List[onnx.NodeProto]) -> None:
@@ -53,7 +57,7 @@ def encode_repeated_columns(model: onnx.ModelProto) -> int:
     for tensor in list(graph.initializer):
         if tensor.data_type not in FLOATS or len(tensor.dims) < 2:
             continue
-        if any(WEIGHT_OPS.get(n.op_type) == list(n.input).index(tensor.name) for n in readers.get(tensor.name, [])):
+        if any(_is_weight(n, tensor.name) for n in readers.get(tensor.name, [])):
             continue
         array = numpy_helper.to_array(tensor)
         if array.size < MIN_ELEMENTS:
@@ -88,7 +92,7 @@ def fp16_weights(model: onnx.ModelProto) -> int:
         if tensor.data_type != TensorProto.FLOAT or len(tensor.dims) < 2:
             continue
         uses = readers.get(tensor.name, [])
-        if not uses or not all(WEIGHT_OPS.get(n.op_type) == list(n.input).index(tensor.name) for n in uses):
+        if not uses or not all(_is_weight(n, tensor.name) for n in uses):
             continue
         weights = numpy_helper.to_array(tensor)
         if np.abs(weights).max() >= np.finfo(np.float16).max:
@@ -104,6 +108,16 @@ def fp16_weights(model: onnx.ModelProto) -> int:
 def compact_lossless(model: onnx.ModelProto) -> Dict[str, int]:
     """The encodings that rebuild every constant bit for bit: repeated columns, then duplicates."""
     return {"tables": encode_repeated_columns(model), "duplicates_dropped": dedupe_initializers(model)}
+
+
+# what compact_int8 does, as an int8 file's precision_details state it
+INT8_STORAGE = ("repeated columns as table + index", "duplicate initialisers once", "fp32 nodes' weights in fp16")
+
+
+def compact_int8(model: onnx.ModelProto) -> None:
+    """An int8 file's storage: the lossless encodings, then the fp32 nodes' weights in fp16 (INT8_STORAGE)."""
+    compact_lossless(model)
+    fp16_weights(model)
 
 
 def dedupe_initializers(model: onnx.ModelProto) -> int:

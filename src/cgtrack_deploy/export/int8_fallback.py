@@ -33,9 +33,9 @@ SPEED_THREADS = (1, 2)  # the written file against fp32, at cgtrack-bench's thre
 
 
 # Blocks the fallback cuts the candidates into. Measured on the trained CGTrack-T (docs/precision.md, Fallback):
-# 8 blocks keep 26 nodes in fp32 (1.44-1.49x fp32's speed at 1 thread on a Zen 5 EPYC); 32 keep 7 (1.53-1.57x),
-# but under onnxruntime 1.18, the oldest supported, that file's boxes move 1.47 px on its own self-test, against
-# a 1.5 px tolerance, so a file made with 32 blocks is close to being refused where an older runtime runs it.
+# with the default int8 kinds, 8 blocks keep the head's last 10 convs in fp32 and the file runs 1.54-1.73x fp32's
+# speed at 1 thread on a Zen 5 EPYC. With every kind in int8, finer blocks were faster, but the 32-block file's
+# boxes moved 1.47 px on its own self-test under onnxruntime 1.18 (tolerance 1.5 px).
 DEFAULT_FALLBACK_BLOCKS = 8
 
 

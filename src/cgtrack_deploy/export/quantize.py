@@ -171,8 +171,7 @@ class Quantiser:
         finally:
             logger.setLevel(level)
         model = onnx.load(str(output))
-        compact_storage.compact_lossless(model)
-        compact_storage.fp16_weights(model)
+        compact_storage.compact_int8(model)
         onnx.save_model(model, str(output), save_as_external_data=False)
         return Path(output)
 

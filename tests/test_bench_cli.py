@@ -109,7 +109,7 @@ def test_red_model_run_times_both_runtimes_on_the_same_file(red_run, red_onnx):
             assert res["file"] == str(red_onnx)
             assert "speedup_vs_eager" not in res and "parity" not in res  # no eager reference was run
             assert res["peak_share"] == pytest.approx(res["gflops"] / run["gemm"]["fp32_gflops"], abs=1e-3)
-        assert run["backends"]["openvino fp32"]["describe"]["precision_hint"] == "f32"
+        assert run["backends"]["openvino fp32"]["describe"]["arithmetic"] == "fp32"
         gemm = run["gemm"]
         measured = {lib: r["fp32"]["median"] for lib, r in gemm["per_library"].items() if r["available"]}
         assert gemm["fp32_gflops"] == max(measured.values()) and gemm["int8_gops"] > 0

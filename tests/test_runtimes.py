@@ -22,7 +22,7 @@ def test_every_row_names_an_importable_network_class():
     for runtime in RUNTIMES.values():
         module_name, class_name = runtime.target.split(":")
         assert module_name.startswith("cgtrack_deploy.") and class_name.endswith("Network")
-        assert runtime.reads and all(kind in ("onnx", "torchscript", "checkpoint") for kind in runtime.reads)
+        assert runtime.reads and all(kind in ("onnx", "ncnn", "torchscript", "checkpoint") for kind in runtime.reads)
 
 
 def test_file_kinds(tmp_path, red_onnx):
@@ -89,7 +89,7 @@ def test_openvino_runs_the_same_file_as_onnxruntime(tmp_path, layout):
     build_red_detector(path, layout=layout)
     ort_net = open_network(path, runtime="onnxruntime", threads=1)
     ov_net = open_network(path, runtime="openvino", threads=1)
-    assert ov_net.describe()["precision_hint"] == "f32"
+    assert ov_net.describe()["arithmetic"] == "fp32"
     template, search = crops(ort_net.contract, seed=3)
     search[:, :, 100:140, 90:150] = 3.0  # a bright block: every output depends on where it is
     a, b = ort_net(template, search), ov_net(template, search)

@@ -6,6 +6,10 @@ An output is checked before any slow work (`check_output_path`): it must not be 
 file, compared by inode, so hard links and symlinked inputs count), and only a regular file (or a symlink,
 which is replaced, never followed) may be replaced. A write that fails (a full disk) is an OutputPathError
 naming the output, and its temporary file is removed.
+
+A model that is a folder of files (an ncnn model: cgtrack_deploy.ncnn_file) is written the same way, as a
+temporary folder renamed into place; an existing folder is replaced only when the caller recognises it as an
+output of its own kind (`replaceable_dir`), never any other folder.
 """
 
 from __future__ import annotations
@@ -14,10 +18,11 @@ import contextlib
 import errno
 import json
 import os
+import shutil
 import stat
 import tempfile
 from pathlib import Path
-from typing import Iterable, Iterator, Optional, Set, Tuple
+from typing import Callable, Iterable, Iterator, Optional, Set, Tuple
 
 from .errors import OutputPathError
 
@@ -67,12 +72,15 @@ def _name_max(directory: Path) -> int:
         return 255
 
 
-def check_output_path(path, force: bool = False, inputs: Iterable = ()) -> Path:
+def check_output_path(
+    path, force: bool = False, inputs: Iterable = (), replaceable_dir: Optional[Callable[[Path], bool]] = None
+) -> Path:
     """Fail early (before any slow work) if `path` cannot or must not be written; return it as a Path.
 
     inputs: the files the run reads (model, checkpoint, video, each image of a frame folder...). An output that is
     one of them is refused with or without `force`, as is an existing output that is not a regular file (a
-    directory, device, FIFO or socket).
+    directory, device, FIFO or socket). replaceable_dir: for an output that is a folder, whether an existing folder
+    is one of its kind, which `force` may replace.
     """
     path = Path(path).expanduser()
     parent = path.parent if str(path.parent) else Path(".")
@@ -89,9 +97,14 @@ def check_output_path(path, force: bool = False, inputs: Iterable = ()) -> Path:
     except OSError as e:
         raise OutputPathError(f"output {str(path)!r}: {e.strerror}") from None
     if st is not None:
-        if stat.S_ISDIR(st.st_mode):
+        if stat.S_ISDIR(st.st_mode) and replaceable_dir is None:
             raise OutputPathError(f"output {str(path)!r} is a directory; give a file name")
-        if not (stat.S_ISREG(st.st_mode) or stat.S_ISLNK(st.st_mode)):
+        if stat.S_ISDIR(st.st_mode) and replaceable_dir is not None and not replaceable_dir(path):
+            raise OutputPathError(
+                f"output {str(path)!r} is a directory that is not a model folder of this kind; refusing to replace "
+                f"it (even with --force)"
+            )
+        if not (stat.S_ISREG(st.st_mode) or stat.S_ISLNK(st.st_mode) or stat.S_ISDIR(st.st_mode)):
             raise OutputPathError(
                 f"output {str(path)!r} is a {_kind(st.st_mode)}, not a regular file; refusing to "
                 f"replace it (even with --force)"
@@ -113,8 +126,9 @@ def check_output_path(path, force: bool = False, inputs: Iterable = ()) -> Path:
     return path
 
 
-def temp_path_for(path, suffix: str = ".tmp") -> Path:
-    """A fresh, unique temporary file next to `path` (same filesystem, so the rename is atomic).
+def temp_path_for(path, suffix: str = ".tmp", directory: bool = False) -> Path:
+    """A fresh, unique temporary file (or, with `directory`, an empty folder) next to `path` (same filesystem,
+    so the rename is atomic).
 
     Its name starts with '.' and the target's name, shortened so that the temporary name fits the file system
     even when the target's name is close to the limit.
@@ -123,6 +137,8 @@ def temp_path_for(path, suffix: str = ".tmp") -> Path:
     parent = path.parent if str(path.parent) else Path(".")
     keep = max(1, _name_max(parent) - _TEMP_NAME_ROOM - len(os.fsencode(suffix)))
     stem = os.fsdecode(os.fsencode(path.name)[:keep])
+    if directory:
+        return Path(tempfile.mkdtemp(prefix=f".{stem}.", suffix=suffix, dir=parent))
     fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=suffix, dir=parent)
     os.close(fd)
     return Path(tmp)
@@ -148,18 +164,45 @@ def naming_write_errors(path, tmp) -> Iterator[None]:
 
 
 def publish(tmp, path, force: bool = True) -> Path:
-    """Move the finished temporary file onto its final name in one step."""
+    """Move the finished temporary file (or folder) onto its final name in one step.
+
+    A folder cannot be renamed over a folder, so an existing one is first renamed aside, then removed: at every
+    moment the name holds either the old complete folder, nothing, or the new complete folder.
+    """
     path = Path(path)
-    if path.exists() and not force:
+    if os.path.lexists(path) and not force:
         raise OutputPathError(f"output {str(path)!r} appeared meanwhile; pass --force to replace it")
-    os.chmod(tmp, 0o644)  # mkstemp creates 0600; outputs are meant to be shared
+    if not os.path.isdir(tmp):
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; outputs are meant to be shared
+        os.replace(tmp, path)
+        return path
+    os.chmod(tmp, 0o755)  # mkdtemp creates 0700
+    for name in os.listdir(tmp):
+        os.chmod(os.path.join(tmp, name), 0o644)
+    old = None
+    if os.path.isdir(path) and not os.path.islink(path):
+        old = temp_path_for(path, ".old", directory=True)
+        os.replace(path, old)
     os.replace(tmp, path)
+    if old is not None:
+        discard(old)
     return path
 
 
 def discard(tmp) -> None:
+    """Remove a temporary file or folder, if it is still there."""
+    if os.path.isdir(tmp) and not os.path.islink(tmp):
+        shutil.rmtree(tmp, ignore_errors=True)
+        return
     with contextlib.suppress(FileNotFoundError):
         os.unlink(tmp)
+
+
+def size_of(path) -> int:
+    """Bytes of a file, or of every file in a folder (a model that is a folder)."""
+    if os.path.isdir(path):
+        return sum(os.path.getsize(os.path.join(path, name)) for name in os.listdir(path))
+    return os.path.getsize(path)
 
 
 @contextlib.contextmanager

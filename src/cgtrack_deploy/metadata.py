@@ -25,7 +25,7 @@ from .selftest import check_spec
 SCHEMA_VERSION = 2
 KEY_PREFIX = "cgtrack."
 TORCHSCRIPT_EXTRA_FILE = "cgtrack_contract.json"
-FORMATS = ("onnx", "torchscript", "pytorch")
+FORMATS = ("onnx", "torchscript", "ncnn", "pytorch")
 LAYOUTS = tuple(OUTPUT_NAMES)
 PRECISIONS = ("fp32", "fp16", "int8")
 WINDOWS = ("hann", "none")
@@ -45,7 +45,7 @@ class ModelContract:
     variant: str
     format: str
     layout: str  # "default" or "opencv" (cv2.TrackerVit names and BGR input)
-    opset: Optional[int]  # ONNX opset of the graph; None for TorchScript and the PyTorch reference
+    opset: Optional[int]  # ONNX opset of the graph; None for TorchScript, ncnn and the PyTorch reference
     precision: str  # "fp32", "fp16" or "int8": the arithmetic inside the graph (its I/O is always float32)
     # inputs / outputs: role -> {"name": graph name, "shape": [...]}; outputs add "activation" and "index"
     inputs: Dict[str, dict]
@@ -62,7 +62,9 @@ class ModelContract:
     weights: Dict[str, Any] = field(default_factory=dict)  # {"source": path | "random-init", "sha256"|"seed"}
     parity: Dict[str, Any] = field(default_factory=dict)  # figures measured at export
     preprocessing_folded: Dict[str, Any] = field(default_factory=dict)  # e.g. {"bgr_to_rgb": true} for opencv
-    precision_details: Dict[str, Any] = field(default_factory=dict)  # calibration, fp32 layers, gate figures
+    # calibration, fp32 layers, gate figures; for any precision, the gates of runtimes' reduced arithmetic
+    # (cgtrack_deploy.arithmetic)
+    precision_details: Dict[str, Any] = field(default_factory=dict)
     self_test: Optional[Dict[str, Any]] = None  # expected first tracking steps (cgtrack_deploy.selftest)
     toolkit_version: str = __version__
     schema_version: int = SCHEMA_VERSION

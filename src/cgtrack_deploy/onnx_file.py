@@ -154,3 +154,57 @@ def op_counts(path) -> Dict[str, int]:
     except (ValueError, UnicodeDecodeError) as e:
         raise ModelFileError(f"{path}: not an ONNX model (unreadable protobuf: {e})") from None
     return counts
+
+
+def _encode_varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte = value & 0x7F
+        value >>= 7
+        if value:
+            out.append(byte | 0x80)
+        else:
+            out.append(byte)
+            return bytes(out)
+
+
+def _len_field(number: int, payload: bytes) -> bytes:
+    return _encode_varint(number << 3 | _LEN) + _encode_varint(len(payload)) + payload
+
+
+def replace_metadata(path, entries: Dict[str, str]) -> None:
+    """Rewrite the ONNX file at `path` with the metadata_props `entries` set (added or replaced), everything else
+    copied byte for byte; atomic (a temporary file renamed into place). No onnx package needed: the top level of
+    the ModelProto is copied field by field, the graph without being parsed."""
+    from .atomic import atomic_output
+
+    path = os.fspath(path)
+    read_header(path)  # a readable ONNX model, or ModelFileError
+    size = os.path.getsize(path)
+    with open(path, "rb") as source, atomic_output(path, suffix=".tmp.onnx") as tmp, open(tmp, "wb") as target:
+        while source.tell() < size:
+            start = source.tell()
+            key = _read_varint(source)
+            number, wire = key >> 3, key & 7
+            if wire == _VARINT:
+                _read_varint(source)
+            elif wire in (_FIXED64, _FIXED32):
+                source.seek(8 if wire == _FIXED64 else 4, os.SEEK_CUR)
+            else:
+                length = _read_varint(source)
+                if number == _METADATA_PROPS:
+                    entry = _strings(source.read(length))
+                    if _text(entry, 1) in entries:
+                        continue
+                else:
+                    source.seek(length, os.SEEK_CUR)
+            end = source.tell()
+            source.seek(start)
+            remaining = end - start
+            while remaining:
+                chunk = source.read(min(remaining, 1 << 20))
+                target.write(chunk)
+                remaining -= len(chunk)
+        for key_text, value in entries.items():
+            prop = _len_field(1, key_text.encode("utf-8")) + _len_field(2, value.encode("utf-8"))
+            target.write(_len_field(_METADATA_PROPS, prop))

@@ -38,6 +38,10 @@ TOLERANCES = {
     "fp16": {"box_px": 1.0, "score": 0.01},
     "int8": {"box_px": 1.5, "score": 0.02},
 }
+# A runtime that computes a file in a reduced arithmetic (cgtrack_deploy.arithmetic: ncnn fp16, OpenVINO f16 or
+# bf16) is held to that arithmetic's tolerance where it is looser than the file's own. bf16 takes fp16's: OpenVINO
+# keeps fp32 accumulation, and the trained CGTrack-T's fp32 file moved 0.035 px under its bf16 on a Zen 5.
+ARITHMETIC_TOLERANCES = {**TOLERANCES, "bf16": TOLERANCES["fp16"]}
 
 
 class SelfTestTracker(Protocol):
@@ -163,8 +167,12 @@ def run(tracker: SelfTestTracker, recorded_with: Collection[str]) -> Dict[str, f
             f"{source}: self-test tolerance {spec['tolerance']} is looser than the "
             f"{contract.precision} tolerance {allowed}: the file's contract was edited after export"
         )
+    arithmetic = getattr(tracker.network, "arithmetic", contract.precision)
+    tolerance = {
+        key: max(value, ARITHMETIC_TOLERANCES.get(arithmetic, allowed)[key]) for key, value in spec["tolerance"].items()
+    }
     try:
-        return _verify(tracker, spec, source, recorded_with)
+        return _verify(tracker, dict(spec, tolerance=tolerance), source, recorded_with)
     except NetworkOutputError as e:
         detail = str(e).removeprefix(f"{source}: ")
         raise SelfTestError(

@@ -38,7 +38,8 @@ def _random_weights_banner(variant: str, seed: int) -> str:
     "fmt",
     default="onnx",
     show_default=True,
-    help="onnx (primary) or torchscript (deprecated upstream; traced).",
+    help="onnx (primary), ncnn (a folder for ncnn, the fastest CPU runtime on many ARM boards) or torchscript "
+    "(deprecated upstream; traced).",
 )
 @click.option(
     "--checkpoint",
@@ -50,9 +51,9 @@ def _random_weights_banner(variant: str, seed: int) -> str:
 @click.option(
     "--output",
     "-o",
-    type=click.Path(dir_okay=False),
+    type=click.Path(),
     default=None,
-    help="Output file [default: ./cgtrack_<variant>.onnx, .pt, or cgtrack_<variant>_opencv.onnx].",
+    help="Output file [default: ./cgtrack_<variant>.onnx, .pt, .ncnn (a folder), or cgtrack_<variant>_opencv.onnx].",
 )
 @click.option("--opset", type=int, default=17, show_default=True, help="ONNX opset (14..20).")
 @click.option("--no-simplify", is_flag=True, help="Skip onnxsim.")
@@ -214,7 +215,10 @@ def checked_output_path(
     from cgtrack_deploy import atomic
 
     path = atomic.check_output_path(
-        output or Path.cwd() / settings.output_name(variant), settings.force, inputs=[checkpoint]
+        output or Path.cwd() / settings.output_name(variant),
+        settings.force,
+        inputs=[checkpoint],
+        replaceable_dir=settings.export_format.replaceable(),
     )
     if checkpoint is not None and not Path(checkpoint).is_file():
         raise CGTrackError(f"checkpoint {checkpoint}: no such file")

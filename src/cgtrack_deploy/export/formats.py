@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Tuple
+from pathlib import Path
+from typing import Callable, Optional, Tuple
 
 from cgtrack_deploy.errors import InputError
 from cgtrack_deploy.metadata import LAYOUTS, PRECISIONS
+from cgtrack_deploy.ncnn_file import is_model_folder
 
 
 @dataclass(frozen=True)
@@ -29,9 +31,14 @@ class ExportFormat:
     runtime: str  # registry name of the runtime that validates it (cgtrack_deploy.runtimes)
     writer_module: str
     precisions: Tuple[str, ...] = ("fp32",)
+    folder: bool = False  # the model is a folder of files (ncnn), written and replaced as one
 
     def writer(self):
         return importlib.import_module(self.writer_module)
+
+    def replaceable(self) -> Optional[Callable[[Path], bool]]:
+        """For a folder format, what tells an existing folder that --force may replace (one of its models)."""
+        return is_model_folder if self.folder else None
 
 
 FORMATS = {
@@ -40,6 +47,10 @@ FORMATS = {
     ),
     "torchscript": ExportFormat(
         "torchscript", ".pt", ("default",), False, "torchscript", "cgtrack_deploy.export.torchscript_export"
+    ),
+    # fp32 weights; ncnn computes them in fp16 where the CPU has it and the file's gate allows it (arithmetic.py)
+    "ncnn": ExportFormat(
+        "ncnn", ".ncnn", ("default",), False, "ncnn", "cgtrack_deploy.export.ncnn_export", folder=True
     ),
 }
 OPSETS = range(14, 21)  # HardSwish needs 14; the legacy exporter writes up to 20
@@ -61,8 +72,8 @@ def get_format(name: str) -> ExportFormat:
 
 
 def default_output_name(variant: str, fmt: ExportFormat, layout: str = "default", precision: str = "fp32") -> str:
-    """cgtrack_t.onnx, cgtrack_t.pt; the OpenCV layout and reduced precisions get their own names
-    (cgtrack_t_opencv.onnx, cgtrack_t_int8.onnx, cgtrack_t_fp16.onnx)."""
+    """cgtrack_t.onnx, cgtrack_t.pt, cgtrack_t.ncnn (a folder); the OpenCV layout and reduced precisions get their
+    own names (cgtrack_t_opencv.onnx, cgtrack_t_int8.onnx, cgtrack_t_fp16.onnx)."""
     tag = "" if layout == "default" else f"_{layout}"
     tag += "" if precision == "fp32" else f"_{precision}"
     return f"cgtrack_{variant}{tag}{fmt.suffix}"
@@ -74,7 +85,12 @@ def check_export_args(fmt: str, layout: str, opset, precision: str = "fp32") -> 
     if precision not in PRECISIONS:
         raise InputError(f"unknown precision {precision!r}: choose one of {', '.join(PRECISIONS)}")
     if precision not in spec.precisions:
-        raise InputError(f"precision {precision} is only available for ONNX, not {spec.name}")
+        hint = (
+            "; an ncnn model computes in fp16 on the board where its gate allows it (docs/boards.md)"
+            if spec.name == "ncnn"
+            else ""
+        )
+        raise InputError(f"precision {precision} is only available for ONNX, not {spec.name}{hint}")
     if layout == "opencv" and precision in OPENCV_REDUCED_PRECISION:
         raise InputError(f"--opencv with precision {precision}: {OPENCV_REDUCED_PRECISION[precision]}")
     if layout not in LAYOUTS:

@@ -46,6 +46,12 @@ class ExportReport(dict):
         ]
         if self.get("nodes_before"):
             lines.append(nodes_table(self["nodes_before"], self.get("nodes_after", {}), bool(self.get("simplified"))))
+        if self.get("ncnn_layers"):
+            layers = self["ncnn_layers"]
+            lines.append(
+                f"ncnn graph ({self['converter']}): {sum(layers.values())} layers: "
+                + ", ".join(f"{kind} {n}" for kind, n in layers.items())
+            )
         lines.append(f"file size {self['file_bytes'] / 1e6:.2f} MB; weights: {self['weights']}")
         t = self["timings_s"]
         lines.append("time: " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()))
@@ -54,6 +60,8 @@ class ExportReport(dict):
             lines.append(f"validation against the unfused PyTorch model{graph}:\n" + self["validation_table"])
         if self["precision"] != "fp32" and self.get("contract") is not None:
             lines += reduced_precision.summary_lines(self["precision"], self["contract"].precision_details)
+        if self.get("arithmetic_gate"):
+            lines += reduced_precision.arithmetic_gate_lines(self["arithmetic_gate"], Path(self["path"] or "").name)
         return "\n".join(lines)
 
 
@@ -155,7 +163,7 @@ def export_model(
     contract = make_contract(model, spec.name, layout, settings.contract_opset, precision)
     if output_path is None:
         output_path = Path.cwd() / settings.output_name(contract.variant)
-    path = atomic.check_output_path(output_path, force=settings.force)
+    path = atomic.check_output_path(output_path, force=settings.force, replaceable_dir=spec.replaceable())
 
     model = model.eval()
     tracking = cast(Variant, model.variant).tracking  # a CGTrack, or a model that says its variant as one does
@@ -175,7 +183,7 @@ def export_model(
         weights=contract.weights,
         random_weights=contract.weights.get("source") == "random-init",
     )
-    tmp = atomic.temp_path_for(path, suffix=".tmp" + spec.suffix)  # keeps the suffix the runtime reads
+    tmp = atomic.temp_path_for(path, suffix=".tmp" + spec.suffix, directory=spec.folder)  # keeps the suffix
     fp32_file = tmp if precision == "fp32" else atomic.temp_path_for(path, suffix=".fp32.tmp" + spec.suffix)
     try:
         with timer.step("write"):
@@ -215,6 +223,11 @@ def export_model(
             feed = {contract.input_names["template"]: sample.template, contract.input_names["search"]: sample.search}
             report["speed"] = reduced_precision.measure_cost(fp32_file, tmp, feed, "fp16")
             contract.precision_details = dict(report["fp16"], speed=report["speed"])
+        if spec.name == "ncnn" and network is not None and not failures:
+            with timer.step("fp16_gate"):
+                report["arithmetic_gate"] = reduced_precision.arithmetic_gate_step(
+                    tmp, contract, settings.validate, VALIDATION_THREADS, log
+                )
         if network is not None:
             contract.self_test = selftest.make_spec(Tracker(network), contract.precision)
         report["parity"] = contract.parity
@@ -226,7 +239,7 @@ def export_model(
 
             run_self_test(open_network(tmp, runtime=spec.runtime, threads=VALIDATION_THREADS))
         report["contract"] = contract
-        report["file_bytes"] = tmp.stat().st_size
+        report["file_bytes"] = atomic.size_of(tmp)
         report["failures"] = failures
 
         _publish(tmp, path, settings, failures, report)

@@ -171,3 +171,43 @@ def speed_sentence(precision: str, speed: Dict) -> str:
         f"the {precision} file takes x{ratio:.2f} the fp32 time at 1 thread, {verdict} fp32 here (interleaved "
         f"medians {', '.join(f'{k} {v:.1f} ms' for k, v in speed['median_ms'].items())}; {tail})"
     )
+
+
+def arithmetic_gate_step(
+    folder: Path, contract: ModelContract, gate: bool, threads: int, log: Callable[[str], None]
+) -> Dict:
+    """An ncnn export's fp16 gate (cgtrack_deploy.arithmetic_gate), measured here when this CPU computes ncnn's
+    fp16 arithmetic; the verdict goes into `contract`. Returns what the export summary says of it."""
+    from cgtrack_deploy.arithmetic import GATES_KEY, gate_key
+    from cgtrack_deploy.arithmetic_gate import run_gate
+    from cgtrack_deploy.benchmarks.environment import describe_cpu
+    from cgtrack_deploy.runtimes.ncnn_network import cpu_has_fp16_arithmetic
+
+    key = gate_key("ncnn", "fp16")
+    if not gate:
+        return {"gate": key, "measured": False, "why": "--no-validate"}
+    if not cpu_has_fp16_arithmetic():
+        return {"gate": key, "measured": False, "why": f"this CPU ({describe_cpu()['model']}) has no fp16 arithmetic"}
+    verdict = run_gate(folder, "ncnn", "fp16", threads=threads, log=log)
+    contract.precision_details = {**contract.precision_details, GATES_KEY: {key: verdict}}
+    return {"gate": key, "measured": True, "verdict": verdict}
+
+
+def arithmetic_gate_lines(step: Dict, name: str) -> List[str]:
+    if not step["measured"]:
+        return [
+            f"{step['gate']} arithmetic: not gated ({step['why']}); ncnn computes this model in fp32 until "
+            f"`cgtrack-bench --model {name} --gate` on a board with fp16 arithmetic measures the gate and records "
+            f"it in the model (docs/boards.md)"
+        ]
+    verdict = step["verdict"]
+    figures = verdict["figures"]
+    outcome = (
+        "passed: ncnn computes it in fp16 where the CPU has fp16 arithmetic"
+        if verdict["passed"]
+        else ("FAILED: ncnn computes it in fp32 (" + "; ".join(verdict["failures"]) + ")")
+    )
+    return [
+        f"{step['gate']} gate on {verdict['cpu']}: box IoU mean {figures['iou_mean']:.3f}, p5 {figures['iou_p5']:.3f} "
+        f"on {figures['frames']} frames; {outcome}"
+    ]

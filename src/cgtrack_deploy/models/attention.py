@@ -99,12 +99,15 @@ class Subsample(nn.Module):
         return torch.cat([search, template], dim=1)
 
     def on_token_image(self, x: torch.Tensor) -> torch.Tensor:
-        """The same tokens of a fused model's (B, C, 1, N) token image, in the same order: strided slices of the
-        two grids, the selection `Subsample` makes, written as slices rather than a Gather of single columns."""
+        """The same tokens of a fused model's (B, C, 1, N) token image, in the same order: the selection
+        `Subsample` makes, as a max-pool of kernel 1 and stride `stride` on each grid (which picks exactly every
+        stride-th row and column from index 0). A pool rather than a strided slice, because ncnn has no strided
+        slice (pnnx leaves it as a layer ncnn cannot create) and every runtime has the pool; the selected values
+        are bit for bit the same."""
         b, c = x.shape[:2]
         r, t, s = self.search_res, self.template_res, self.stride
-        search = x[..., : r * r].reshape(b, c, r, r)[..., ::s, ::s]
-        template = x[..., r * r :].reshape(b, c, t, t)[..., ::s, ::s]
+        search = F.max_pool2d(x[..., : r * r].reshape(b, c, r, r), kernel_size=1, stride=s)
+        template = F.max_pool2d(x[..., r * r :].reshape(b, c, t, t), kernel_size=1, stride=s)
         return token_image(search, template)
 
 

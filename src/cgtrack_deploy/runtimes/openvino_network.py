@@ -1,8 +1,11 @@
 """OpenVINO (CPU) runtime: the same exported .onnx file, contract and all, compiled by OpenVINO's CPU plugin.
 
-Optional: `pip install 'cgtrack-deploy[openvino]'`. The precision hint is explicit: an fp32 file runs in f32
-(OpenVINO would otherwise pick bf16 on CPUs that have it, and the file's self-test and validation tolerances
-are fp32 ones); reduced-precision files keep OpenVINO's default, which executes their int8/fp16 graph as is.
+Optional: `pip install 'cgtrack-deploy[openvino]'`. On an fp32 file OpenVINO picks a reduced inference precision
+by itself where the CPU has one (f16 on ARMv8.2 CPUs with fp16 arithmetic, bf16 on x86 CPUs with AVX512-BF16 or
+AMX), whose error the file's fp32 tolerances do not cover. So the precision is the `arithmetic` policy's
+(cgtrack_deploy.arithmetic): "auto" takes OpenVINO's own choice only where the file carries a passed gate for it,
+and pins f32 otherwise, saying why in describe(); "native" takes OpenVINO's choice ungated; "fp32", "fp16",
+"bf16" pin one. Reduced-precision files (int8, fp16) keep OpenVINO's default, which executes their graph as is.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from typing import Any, Dict
 
 import numpy as np
 
+from ..arithmetic import POLICIES, check_policy, choose
 from ..config import INPUT_NAMES
 from ..errors import ModelFileError, RuntimeUnavailableError
 from .base import check_model_file, check_threads, first_line
@@ -23,30 +27,53 @@ except ImportError as e:  # the registry turns this into "install cgtrack-deploy
         "the openvino runtime is not installed: pip install 'cgtrack-deploy[openvino]'"
     ) from e
 
-PRECISION_HINTS = {"fp32": "f32"}  # other precisions: OpenVINO's own choice for the graph it is given
+# OpenVINO's inference precisions and the arithmetic names of cgtrack_deploy.arithmetic
+OV_PRECISIONS = {"f32": "fp32", "f16": "fp16", "bf16": "bf16"}
+HINTS = {arithmetic: hint for hint, arithmetic in OV_PRECISIONS.items()}
+
+
+def default_precision(core) -> str:
+    """The inference precision OpenVINO's CPU plugin picks on this CPU when given none, as an arithmetic name."""
+    return OV_PRECISIONS.get(_type_name(core.get_property("CPU", "INFERENCE_PRECISION_HINT")), "fp32")
+
+
+def compiled_precision(compiled) -> str:
+    """The inference precision a compiled model runs at, as an arithmetic name (its own spelling if unknown)."""
+    hint = _type_name(compiled.get_property("INFERENCE_PRECISION_HINT"))
+    return OV_PRECISIONS.get(hint, hint)
+
+
+def _type_name(value) -> str:
+    """An ov.Type as OpenVINO spells it in hints ("f32", "f16", "bf16"); older releases return a string."""
+    return value.get_type_name() if hasattr(value, "get_type_name") else str(value)
 
 
 class OpenVinoNetwork:
     runtime = "openvino"
 
-    def __init__(self, path, threads: int = 2):
+    def __init__(self, path, threads: int = 2, arithmetic: str = "auto"):
         self.source = check_model_file(path)
         self.contract = read_onnx_contract(self.source)
         self.threads = check_threads(threads)
+        self.policy = check_policy(arithmetic, self.runtime, POLICIES)
         self.config: Dict[str, Any] = {
             "PERFORMANCE_HINT": "LATENCY",
             "INFERENCE_NUM_THREADS": threads,
             "NUM_STREAMS": 1,
         }
-        hint = PRECISION_HINTS.get(self.contract.precision)
-        if hint:
-            self.config["INFERENCE_PRECISION_HINT"] = hint
+        core = ov.Core()
+        self.own_choice = default_precision(core)
+        self.choice = None
+        if self.contract.precision == "fp32":
+            reduced = None if self.own_choice == "fp32" else self.own_choice
+            self.choice = choose(arithmetic, self.runtime, self.contract, reduced)
+            self.config["INFERENCE_PRECISION_HINT"] = HINTS[self.choice.arithmetic]
         try:
-            core = ov.Core()
             model = core.read_model(self.source)
             self.compiled = core.compile_model(model, "CPU", self.config)
         except Exception as e:  # OpenVINO raises RuntimeError with multi-page messages
             raise ModelFileError(f"{self.source}: OpenVINO cannot compile it: {first_line(e)}") from None
+        self.arithmetic = compiled_precision(self.compiled)
         wanted = set(self.contract.input_names.values()) | set(self.contract.output_names.values())
         graph_inputs = {_port_name(p, wanted): list(p.get_shape()) for p in self.compiled.inputs}
         graph_outputs = {_port_name(p, wanted): list(p.get_shape()) for p in self.compiled.outputs}
@@ -66,7 +93,10 @@ class OpenVinoNetwork:
             "file": self.source,
             "threads": self.threads,
             "precision": self.contract.precision,
-            "precision_hint": self.config.get("INFERENCE_PRECISION_HINT", "OpenVINO default"),
+            "arithmetic": self.arithmetic,
+            "arithmetic_policy": self.policy,
+            "arithmetic_reason": self.choice.reason if self.choice else "a reduced-precision file: OpenVINO's default",
+            "openvino_default_precision": self.own_choice,
             "config": {k: str(v) for k, v in self.config.items()},
         }
 

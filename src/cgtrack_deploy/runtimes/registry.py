@@ -15,6 +15,9 @@ from dataclasses import dataclass
 from typing import Dict, Optional, Tuple
 
 from ..errors import CGTrackError, ModelFileError, RuntimeUnavailableError
+from ..ncnn_file import CONTRACT as NCNN_CONTRACT
+from ..ncnn_file import PARTS as NCNN_PARTS
+from ..ncnn_file import is_model_folder
 from .base import Network, check_model_file
 
 
@@ -47,6 +50,7 @@ RUNTIMES: Dict[str, Runtime] = {
             ("onnx",),
             "'cgtrack-deploy[openvino]'",
         ),
+        Runtime("ncnn", "cgtrack_deploy.runtimes.ncnn_network:NcnnNetwork", ("ncnn",), "'cgtrack-deploy[ncnn]'"),
         Runtime(
             "torchscript",
             "cgtrack_deploy.export.torch_network:TorchScriptNetwork",
@@ -58,12 +62,20 @@ RUNTIMES: Dict[str, Runtime] = {
         ),
     )
 }
-DEFAULT_RUNTIME = {"onnx": "onnxruntime", "torchscript": "torchscript", "checkpoint": "pytorch"}
+DEFAULT_RUNTIME = {"onnx": "onnxruntime", "ncnn": "ncnn", "torchscript": "torchscript", "checkpoint": "pytorch"}
 CHECKPOINT_SUFFIXES = (".pth", ".pt", ".safetensors", ".bin", ".tar")
 
 
 def file_kind(path) -> str:
-    """ "onnx", "torchscript" (a TorchScript archive) or "checkpoint" (weights for the PyTorch reference)."""
+    """ "onnx", "ncnn" (a model folder, cgtrack_deploy.ncnn_file), "torchscript" (a TorchScript archive) or
+    "checkpoint" (weights for the PyTorch reference)."""
+    if os.path.isdir(path):
+        if is_model_folder(path):
+            return "ncnn"
+        raise ModelFileError(
+            f"{os.fspath(path)}: a folder, but not an ncnn model of this toolkit (no {NCNN_CONTRACT}); a model is an "
+            f".onnx file, an ncnn model folder, a TorchScript archive or a checkpoint"
+        )
     path = check_model_file(path)
     suffix = os.path.splitext(path)[1].lower()
     if suffix == ".onnx":
@@ -76,8 +88,10 @@ def file_kind(path) -> str:
         return "checkpoint"
     if suffix in CHECKPOINT_SUFFIXES:
         return "checkpoint"
+    if os.path.basename(path) in NCNN_PARTS:
+        raise ModelFileError(f"{path}: part of an ncnn model: give its folder, {os.path.dirname(path) or '.'}")
     raise ModelFileError(
-        f"{path}: not a model file this toolkit reads (.onnx, a TorchScript archive, or a "
+        f"{path}: not a model file this toolkit reads (.onnx, an ncnn model folder, a TorchScript archive, or a "
         f"checkpoint {'/'.join(CHECKPOINT_SUFFIXES)})"
     )
 

@@ -14,10 +14,12 @@ self-test digest leaves out, so recording one does not change what the file trac
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Dict, Optional
+from typing import TYPE_CHECKING, Any, Dict, Optional
 
 from .errors import InputError
-from .metadata import ModelContract
+
+if TYPE_CHECKING:  # the command lines import POLICIES before anything that loads numpy
+    from .metadata import ModelContract
 
 ARITHMETICS = ("fp32", "fp16", "bf16")
 # auto: a reduced arithmetic only with a passed gate; native: whatever the runtime picks on this CPU, ungated
@@ -74,3 +76,26 @@ def choose(policy: str, runtime: str, contract: ModelContract, reduced: Optional
             "fp32", f"its {gate_key(runtime, reduced)} gate failed on {where}: {'; '.join(record.get('failures', []))}"
         )
     return Choice(reduced, f"its {gate_key(runtime, reduced)} gate passed on {where}")
+
+
+def gate_status(contract: ModelContract, runtime: str, arithmetic: str = "fp32") -> Dict[str, Any]:
+    """Whether `runtime` computing the file of `contract` in `arithmetic` passed its gate: {"passed": True, False or
+    None (never measured), "by": what says so}. fp32 arithmetic on an fp32 file needs none; an int8 file answers to
+    its export gate, an fp16 file to its validation against PyTorch at fp16 tolerances, a reduced arithmetic to its
+    recorded gate."""
+    if arithmetic != "fp32":
+        record = gate_record(contract, runtime, arithmetic)
+        key = gate_key(runtime, arithmetic)
+        if record is None:
+            return {"passed": None, "by": f"no {key} gate in the file (`cgtrack-bench --gate` measures one)"}
+        return {"passed": bool(record.get("passed")), "by": f"{key} gate on {record.get('cpu', 'an unnamed CPU')}"}
+    if contract.precision == "int8":
+        gate = contract.precision_details.get("gate") or {}
+        if gate.get("checked") is False or "passed" not in gate:
+            return {"passed": None, "by": "int8 file exported without its gate"}
+        return {"passed": bool(gate["passed"]), "by": "int8 gate at export"}
+    if contract.precision == "fp16":
+        if not contract.parity.get("checked"):
+            return {"passed": None, "by": "fp16 file exported without validation"}
+        return {"passed": bool(contract.parity.get("passed")), "by": "fp16 validation against PyTorch at export"}
+    return {"passed": True, "by": "fp32 arithmetic on an fp32 file"}

@@ -24,6 +24,7 @@ from .errors import InputError
 from .export.precision_gate import GateSet, GateThresholds, format_figures, gate_clips, gate_sets_run
 from .metadata import KEY_PREFIX, ModelContract
 from .runtimes import file_kind, open_network
+from .runtimes.registry import model_contract
 
 DEFAULT_CLIPS, DEFAULT_FRAMES = 12, 40  # as an int8 export's gate (ExportSettings.gate_clips, gate_frames)
 SUMMARY = ("clips", "frames", "iou_mean", "iou_p5", "drift_px_p95", "score_error_max", "auc", "auc_fp32")
@@ -66,21 +67,10 @@ def run_gate(
     }
 
 
-def read_contract(path) -> ModelContract:
-    kind = file_kind(path)
-    if kind == "ncnn":
-        return ncnn_file.read_folder(path).contract
-    if kind == "onnx":
-        from .runtimes.ort_network import read_onnx_contract
-
-        return read_onnx_contract(path)
-    raise InputError(f"{path}: a {kind} file has no reduced-arithmetic gates")
-
-
 def record_gate(path, runtime: str, arithmetic: str, verdict: Dict[str, Any]) -> ModelContract:
     """Write `verdict` into the file's contract (atomically; the graph and weights are left byte for byte) and
     return the contract as it now reads."""
-    contract = read_contract(path)
+    contract = model_contract(path)
     details = dict(contract.precision_details)
     details[GATES_KEY] = {**(details.get(GATES_KEY) or {}), gate_key(runtime, arithmetic): verdict}
     contract.precision_details = details
@@ -90,4 +80,11 @@ def record_gate(path, runtime: str, arithmetic: str, verdict: Dict[str, Any]) ->
         write_json_atomic(os.path.join(path, ncnn_file.CONTRACT), record)
     else:
         onnx_file.replace_metadata(path, {KEY_PREFIX + "precision_details": json.dumps(details, sort_keys=True)})
-    return read_contract(path)
+    return model_contract(path)
+
+
+def gate_and_record(path, runtime: str, arithmetic: str, threads: int) -> Dict[str, Any]:
+    """run_gate then record_gate (cgtrack-bench --gate, in a worker process); returns the verdict."""
+    verdict = run_gate(path, runtime, arithmetic, threads=threads)
+    record_gate(path, runtime, arithmetic, verdict)
+    return verdict

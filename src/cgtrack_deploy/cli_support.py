@@ -22,6 +22,7 @@ from typing import NoReturn, Optional, Sequence
 
 import click
 
+from .arithmetic import POLICIES
 from .errors import CGTrackError
 
 DEBUG_ENV = "CGTRACK_DEBUG"  # "1": expected errors show their traceback above their one line
@@ -109,3 +110,20 @@ def run_command(command: click.Command, prog: str, argv: Optional[Sequence[str]]
 def _show_traceback_if_debugging() -> None:
     if os.environ.get(DEBUG_ENV) == "1":
         traceback.print_exc()
+
+
+def arithmetic_option(command):
+    """--arithmetic, the reduced-arithmetic policy of the runtimes that take one (cgtrack_deploy.arithmetic)."""
+    return click.option(
+        "--arithmetic",
+        type=click.Choice(POLICIES),
+        default=None,
+        help="ncnn and OpenVINO: the arithmetic they compute an fp32 model in. auto (their default): a reduced one "
+        "(ncnn fp16, OpenVINO f16/bf16) only where the CPU has it and the model carries a passed gate for it; "
+        "native: the runtime's own choice, ungated; fp32, fp16, bf16: that one (docs/boards.md).",
+    )(command)
+
+
+def runtime_options(arithmetic: Optional[str]) -> dict:
+    """The registry options a command line's --arithmetic gives (none when it was not given)."""
+    return {} if arithmetic is None else {"arithmetic": arithmetic}

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import click
 
 from .atomic import AtomicTextWriter, check_output_path, discard, write_json_atomic
-from .cli_support import run_command, warn, warn_if_oversubscribed
+from .cli_support import arithmetic_option, run_command, runtime_options, warn, warn_if_oversubscribed
 from .errors import BoxError, FrameError, NetworkOutputError, OutputPathError, SourceError
 from .runtimes import runtime_names
 
@@ -225,7 +225,7 @@ def summary_lines(run: "RunSummary", output, render):
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
-@click.argument("model", type=click.Path(dir_okay=False, path_type=str))
+@click.argument("model", type=click.Path(path_type=str))
 @click.option("--video", type=click.Path(path_type=str), help="Video file to track in (read through OpenCV).")
 @click.option("--frames", type=click.Path(path_type=str), help="Folder of images, taken in natural sort order.")
 @click.option(
@@ -303,8 +303,9 @@ def summary_lines(run: "RunSummary", output, render):
     "--runtime",
     type=click.Choice(runtime_names()),
     default=None,
-    help="Runtime that runs the model [default: onnxruntime for .onnx files].",
+    help="Runtime that runs the model [default: onnxruntime for .onnx files, ncnn for ncnn model folders].",
 )
+@arithmetic_option
 @click.option(
     "--threads",
     type=click.IntRange(min=1),
@@ -400,6 +401,7 @@ def command(
     output,
     render,
     runtime,
+    arithmetic,
     threads,
     channel_order,
     spinning,
@@ -409,7 +411,8 @@ def command(
     force,
     quiet,
 ):
-    """Track one target through a video or an image folder with an exported CGTrack MODEL file.
+    """Track one target through a video or an image folder with an exported CGTrack MODEL (an .onnx file or an
+    ncnn model folder).
 
     Runs on onnxruntime without PyTorch (or on --runtime); crop sizes, normalisation, channel order, output
     names and the lost threshold come from the model file's own metadata. Example:
@@ -423,7 +426,7 @@ def command(
     if sum(x is not None for x in (video, frames, source)) != 1:
         raise click.UsageError("give exactly one of --video FILE, --frames DIR or --source SRC")
     warn_if_oversubscribed(PROG, threads)
-    options = {} if spinning is None else {"spinning": spinning}
+    options = runtime_options(arithmetic) if spinning is None else {"spinning": spinning, **runtime_options(arithmetic)}
     if source is not None:
         from .live.run import LinkOptions
 

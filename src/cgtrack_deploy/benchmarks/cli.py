@@ -6,6 +6,9 @@ nothing at module level that starts a thread pool (no numpy, onnxruntime or torc
 
 from __future__ import annotations
 
+import importlib.util
+from typing import Dict, Tuple
+
 import click
 
 from cgtrack_deploy.cli_support import run_command, usable_cpus
@@ -14,19 +17,30 @@ from cgtrack_deploy.errors import OutputPathError
 
 PROG = "cgtrack-bench"
 RUNTIME_ALIASES = {"onnx": "onnxruntime", "torch": "pytorch", "eager": "pytorch"}
-DEFAULT_BACKENDS = "pytorch,torchscript,onnxruntime,openvino"
+DEFAULT_BACKENDS = "pytorch,torchscript,onnxruntime,openvino,ncnn"
 
 
-def default_backends(models) -> str:
-    """Every default runtime; with given .onnx files, those of them that read ONNX and the PyTorch reference."""
-    if not models:
-        return DEFAULT_BACKENDS
-    from cgtrack_deploy.runtimes import get_runtime  # imports numpy: not at module level (see above)
+def default_backends(models) -> Tuple[str, Dict[str, str]]:
+    """The default runtimes that are installed here, and why the others are left out. Without --model, every one
+    (the bench exports a file for each; ncnn's export needs pnnx); with given files, those that read one of them,
+    and the PyTorch reference."""
+    from cgtrack_deploy.runtimes import file_kind, get_runtime  # imports numpy: not at module level (see above)
 
     from .timing import REFERENCE_RUNTIME
 
-    names = DEFAULT_BACKENDS.split(",")
-    return ",".join(n for n in names if n == REFERENCE_RUNTIME or "onnx" in get_runtime(n).reads)
+    kinds = {file_kind(m) for m in models}
+    chosen, skipped = [], {}
+    for name in DEFAULT_BACKENDS.split(","):
+        runtime = get_runtime(name)
+        if models and name != REFERENCE_RUNTIME and not kinds & set(runtime.reads):
+            continue
+        if not runtime.installed():
+            skipped[name] = f"not installed (pip install {runtime.install})"
+        elif name == "ncnn" and not models and importlib.util.find_spec("pnnx") is None:
+            skipped[name] = "its export needs pnnx (pip install 'cgtrack-deploy[export]')"
+        else:
+            chosen.append(name)
+    return ",".join(chosen), skipped
 
 
 def _int_list(value: str, option: str) -> list:
@@ -109,17 +123,18 @@ def check_outputs(json_path, markdown_path, inputs) -> None:
     "--model",
     "models",
     multiple=True,
-    type=click.Path(dir_okay=False),
-    help="An exported ONNX file to benchmark; repeat for its precision siblings (each is labelled by its "
-    "contract's precision). Without --model the bench exports the variant itself.",
+    type=click.Path(exists=True),
+    help="An exported model to benchmark (an .onnx file or an ncnn model folder); repeat for its siblings (each "
+    "is labelled by its runtime and its contract's precision). Without --model the bench exports the variant "
+    "itself.",
 )
 @click.option("--variant", default=None, help="t, s, b, a comma list, or all [default: t; with --model: the files'].")
 @click.option(
     "--backends",
     default=None,
     help="Runtimes to time, registry names (onnx = onnxruntime, torch or eager = pytorch); each runs "
-    f"every file it reads. [default: {DEFAULT_BACKENDS}; with --model: those of them that read ONNX files, and "
-    "pytorch]",
+    f"every file it reads. [default: those of {DEFAULT_BACKENDS} that are installed; with --model: those of them "
+    "that read the given files, and pytorch]",
 )
 @click.option(
     "--precision",
@@ -168,6 +183,13 @@ def check_outputs(json_path, markdown_path, inputs) -> None:
     "biases) so the exported graph keeps every op a trained model has.",
 )
 @click.option("--profile", is_flag=True, help="Also profile onnxruntime per op (where the time goes).")
+@click.option(
+    "--gate",
+    is_flag=True,
+    help="Measure the accuracy gate of each reduced arithmetic a runtime computes an fp32 file in on this CPU "
+    "(ncnn fp16, OpenVINO f16/bf16) and record it in that file, whose runtime then uses it by default "
+    "(docs/boards.md). Writes into the --model files.",
+)
 @click.option("--quiet", is_flag=True, help="No progress lines.")
 def command(
     models,
@@ -190,11 +212,13 @@ def command(
     notes,
     zero_fill,
     profile,
+    gate,
     quiet,
 ):
-    """Time PyTorch eager, TorchScript, onnxruntime and OpenVINO (each backend in its own process, interleaved),
-    each precision side by side, check parity against eager, measure tracker fps and the fp32 and int8 GEMM
-    peaks, describe the CPU, and report against the speed targets."""
+    """Time PyTorch eager, TorchScript, onnxruntime, OpenVINO and ncnn (each backend in its own process,
+    interleaved), each precision and each runtime's reduced arithmetic side by side, check parity against eager,
+    measure tracker fps and the fp32 and int8 GEMM peaks, describe the CPU, report against the speed targets, and
+    name the fastest backend here that passed its gate."""
     from cgtrack_deploy.metadata import PRECISIONS
     from cgtrack_deploy.runtimes import runtime_names
 
@@ -208,8 +232,16 @@ def command(
     variants = None
     if variant is not None:
         variants = list(VARIANTS) if variant.lower() == "all" else _names(variant, list(VARIANTS), "--variant")
+    skipped: Dict[str, str] = {}
+    if backends is None:
+        backends, skipped = default_backends(models)
+        if not backends:
+            raise click.BadParameter(
+                "no runtime that reads these files is installed: " + "; ".join(f"{k}: {v}" for k, v in skipped.items()),
+                param_hint="--backends",
+            )
     settings = SuiteSettings(
-        runtimes=_names(backends or default_backends(models), runtime_names(), "--backends", RUNTIME_ALIASES),
+        runtimes=_names(backends, runtime_names(), "--backends", RUNTIME_ALIASES),
         threads=_int_list(threads, "--threads"),
         variants=variants,
         models=list(models),
@@ -226,6 +258,8 @@ def command(
         gemm_n=gemm_size,
         profile=profile,
         zero_fill=zero_fill,
+        gate=gate,
+        skipped_runtimes=skipped,
     )
     settings.check()
     check_outputs(json_path, markdown_path, inputs=[p for p in (*models, checkpoint, notes) if p is not None])

@@ -33,6 +33,7 @@ X86_FEATURES = (
 ARM_FEATURES = ("asimd", "asimddp", "i8mm", "fphp", "asimdhp", "sve")
 INT8_DOT_PRODUCT = ("avx512_vnni", "avx_vnni", "amx_int8", "asimddp", "i8mm")  # int8 dot-product instructions
 FP16_ARITHMETIC = ("avx512_fp16", "fphp", "asimdhp")
+BF16_ARITHMETIC = ("avx512_bf16", "amx_bf16", "bf16")
 LIBRARIES = ("cgtrack-deploy", "numpy", "onnxruntime", "openvino", "torch", "onnx", "onnxsim", "opencv-python-headless")
 # MIDR implementer and part numbers of /proc/cpuinfo's "CPU implementer" / "CPU part": ARM kernels name no
 # model, and lscpu needs /sys, which a chroot may lack. 0x00 is "reserved for software use": QEMU's max is 'Q'.

@@ -21,7 +21,7 @@ from typing import Callable, Iterator, List
 from cgtrack_deploy.errors import BenchmarkError, CGTrackError
 
 THREAD_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
-POOLED_LIBRARIES = ("numpy", "onnxruntime", "openvino", "torch")  # libraries that size their pools at load
+POOLED_LIBRARIES = ("numpy", "onnxruntime", "openvino", "ncnn", "torch")  # libraries that size their pools at load
 
 _loaded_before_init: List[str] = []
 

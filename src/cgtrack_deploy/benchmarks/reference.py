@@ -64,9 +64,12 @@ def reference_network(weights: dict, threads: int):
     return PyTorchNetwork.from_model(build_reference_model(weights))
 
 
-def export_files(weights: dict, out_dir: str, precisions: List[str], torchscript: bool, opset: int) -> dict:
-    """Export the model `weights` describes once per precision (ONNX) and, if asked, as TorchScript (fp32), with
-    export_model; returns the files, the model's weights description and its MACs (FlopCounterMode)."""
+def export_files(
+    weights: dict, out_dir: str, precisions: List[str], torchscript: bool, opset: int, ncnn: bool = False
+) -> dict:
+    """Export the model `weights` describes once per precision (ONNX) and, if asked, as TorchScript and as an ncnn
+    model folder (both fp32), with export_model; returns the files, the model's weights description and its MACs
+    (FlopCounterMode)."""
     from cgtrack_deploy.export import export_model
     from cgtrack_deploy.models.counts import count_macs
 
@@ -85,9 +88,14 @@ def export_files(weights: dict, out_dir: str, precisions: List[str], torchscript
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch.jit's deprecation warnings
             export_model(model, torchscript_file, fmt="torchscript", validate=False, force=True)
+    ncnn_folder: Optional[str] = None
+    if ncnn:
+        ncnn_folder = os.path.join(out_dir, f"cgtrack_{variant}.ncnn")
+        export_model(model, ncnn_folder, fmt="ncnn", validate=False, force=True)
     return {
         "onnx": onnx_files,
         "torchscript": torchscript_file,
+        "ncnn": ncnn_folder,
         "macs": int(count_macs(model)),
         "weights": json.loads(json.dumps(model.weights_info)),
     }

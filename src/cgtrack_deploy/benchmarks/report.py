@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
-from .environment import FP16_ARITHMETIC, INT8_DOT_PRODUCT
+from .environment import BF16_ARITHMETIC, FP16_ARITHMETIC, INT8_DOT_PRODUCT
 from .processes import THREAD_ENV_VARS
+from .targets import fastest_line
 from .timing import REFERENCE_RUNTIME
 
 # The report scripts run from a source checkout (an editable install): its root, and where the reports go.
@@ -31,7 +32,9 @@ LATENCY_HEADERS = [
     "max abs err size",
     "argmax agree",
     "box diff px",
+    "gate",
 ]
+GATE_CELLS = {True: "passed", False: "FAILED", None: "not gated"}
 TRACKER_HEADERS = [
     "variant",
     "threads",
@@ -57,7 +60,11 @@ GEMM_HEADERS = [
 ]
 PROFILE_HEADERS = ["op", "nodes"]
 PROFILE_TOP_OPS = 12
-PRECISION_FEATURES = {"int8": ("int8 dot-product", INT8_DOT_PRODUCT), "fp16": ("fp16 arithmetic", FP16_ARITHMETIC)}
+PRECISION_FEATURES = {
+    "int8": ("int8 dot-product", INT8_DOT_PRODUCT),
+    "fp16": ("fp16 arithmetic", FP16_ARITHMETIC),
+    "bf16": ("bf16 arithmetic", BF16_ARITHMETIC),
+}
 
 
 def _num(value, fmt: str = ".2f", missing: str = "-") -> str:
@@ -99,6 +106,7 @@ def latency_rows(report: dict) -> List[List[str]]:
                     *(_num(err.get(role), ".1e", reference) for role in ("score", "offset", "size")),
                     _pct(parity and parity["windowed_argmax_agreement"]),
                     _num(parity and parity["max_box_diff_px"], ".4f"),
+                    reference if reference == "ref" else GATE_CELLS[(res.get("gate") or {}).get("passed")],
                 ]
             )
     return rows
@@ -209,7 +217,8 @@ def precision_lines(report: dict) -> List[str]:
     for variant, threads, run in _runs(report):
         for res in run["backends"].values():
             if "speed_vs_fp32" in res:
-                ratios.setdefault((variant, res["runtime"], res["precision"]), {})[threads] = res["speed_vs_fp32"]
+                precision = res.get("arithmetic", res["precision"])
+                ratios.setdefault((variant, res["runtime"], precision), {})[threads] = res["speed_vs_fp32"]
     lines = []
     for (variant, runtime, precision), by_threads in ratios.items():
         faster = [n for n, r in by_threads.items() if r > 1]
@@ -305,6 +314,11 @@ def environment_lines(report: dict) -> List[str]:
         f"Versions: {versions}; python {env['python']}; {env['platform']}; package at {env['package_dir']}",
         f"Load average (1/5/15 min) at start: {_loadavg(env.get('load_average_start'))}, at end: "
         f"{_loadavg(env.get('load_average_end'))} (shared machine: other processes may share these cores)",
+        *(
+            [f"Runtimes left out: {'; '.join(f'{k}: {v}' for k, v in s['skipped_runtimes'].items())}"]
+            if s.get("skipped_runtimes")
+            else []
+        ),
         f"Started {env['time_utc']}; {runs}; parity over {s['parity_inputs']} synthetic-clip crops; tracker "
         f"over {s['tracker_frames']} frames; GEMM {s['gemm_n']}x{s['gemm_n']}, median of {s['gemm_repeats']}; "
         f"wall time {report.get('wall_time_s', '-')} s",
@@ -344,8 +358,9 @@ def model_lines(report: dict) -> List[str]:
             f"{m['macs']['macs'] / 1e9:.4f} GMACs ({m['macs']['source']})"
         )
         lines += [
-            f"{name} {f['precision']} file: {f['path']}, {f['bytes'] / 1e6:.2f} MB, opset {f['opset']}, "
-            f"{f['layout']} layout"
+            f"{name} {f['precision']} {f.get('kind', 'onnx')} file: {f['path']}, {f['bytes'] / 1e6:.2f} MB, "
+            + (f"opset {f['opset']}, " if f["opset"] else "")
+            + f"{f['layout']} layout"
             for f in m["files"]
         ]
         threads, first = next(iter(vres["threads"].items()))
@@ -379,6 +394,8 @@ def format_text(report: dict) -> str:
         "",
         f"Targets (CGTrack-{report['targets']['variant'].upper()})",
         *("  " + line for line in target_lines(report)),
+        "",
+        fastest_line(report),
     ]
     return "\n".join(parts)
 
@@ -390,6 +407,7 @@ def format_markdown(report: dict, notes: Optional[str] = None) -> str:
         "## Summary",
         "",
         f"- Machine: {machine_line(report)}",
+        f"- {fastest_line(report)}",
         *("- " + line for line in precision_lines(report)),
         f"- {target_tally(report)}",
         "",
@@ -407,7 +425,9 @@ def format_markdown(report: dict, notes: Optional[str] = None) -> str:
         "runtime's fp32 p50 / this p50 (same run, same threads); G(FL)OP/s = 2 x MACs / p50; % GEMM peak "
         "against the int8 peak for int8 files and the fp32 peak otherwise (GEMM table); errors are max |x - "
         "eager| over the parity crops; argmax agree = Hann-windowed score argmax (the cell the tracker "
-        "picks); box diff in search-crop pixels.",
+        "picks); box diff in search-crop pixels; gate = whether this runtime computing this file in this arithmetic "
+        "passed its accuracy gate (fp32: no gate needed; int8: the export's; a reduced arithmetic: the one recorded "
+        "in the file, `--gate`).",
         "",
         markdown_table(LATENCY_HEADERS, latency_rows(report)),
         *(["", *("- " + line for line in refused_lines(report))] if refused_lines(report) else []),
@@ -417,8 +437,8 @@ def format_markdown(report: dict, notes: Optional[str] = None) -> str:
             "",
             "## Tracker end-to-end",
             "",
-            "Tracker.from_file on each ONNX file under each runtime, on the synthetic clip; network / pre / "
-            "post are the Tracker's own timings per frame; outside network = 1 - network / frame time.",
+            "Tracker.from_file on each ONNX file and ncnn folder under each runtime, on the synthetic clip; network / "
+            "pre / post are the Tracker's own timings per frame; outside network = 1 - network / frame time.",
             "",
             markdown_table(TRACKER_HEADERS, tracker_rows(report)),
         ]

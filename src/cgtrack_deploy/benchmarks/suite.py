@@ -16,10 +16,12 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
+from cgtrack_deploy.arithmetic import gate_status
+from cgtrack_deploy.atomic import size_of
 from cgtrack_deploy.errors import BenchmarkError, MetadataError
 from cgtrack_deploy.metadata import PRECISIONS, file_sha256
-from cgtrack_deploy.runtimes import get_runtime
-from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
+from cgtrack_deploy.runtimes import file_kind, get_runtime
+from cgtrack_deploy.runtimes.registry import model_contract
 
 from .environment import OtherLoad, collect_environment, load_average
 from .gemm_peak import MIN_GEMM_N, measure_gemm_peak
@@ -27,7 +29,7 @@ from .ort_profile import profile_onnx
 from .parity import compare_outputs
 from .processes import peak_rss_mb, run_once, worker
 from .reference import export_files
-from .targets import evaluate_targets
+from .targets import evaluate_targets, fastest_passing
 from .timing import (
     REFERENCE_RUNTIME,
     Backend,
@@ -65,6 +67,8 @@ class SuiteSettings:
     gemm_repeats: int = 10
     profile: bool = False
     zero_fill: bool = True  # without a checkpoint: fill all-zero tensors so the graph has a trained model's ops
+    gate: bool = False  # measure the gate of each reduced arithmetic timed here and record it in its file
+    skipped_runtimes: Dict[str, str] = field(default_factory=dict)  # default runtimes not installed here: why
 
     def check(self) -> None:
         for name in ("runs", "parity_inputs", "tracker_frames", "gemm_repeats", "rounds"):
@@ -139,10 +143,12 @@ def macs_from_table(variant: str) -> dict:
 
 
 def export_models(settings: SuiteSettings, variant: str, tmp: str, log: Log) -> dict:
-    torchscript = " and TorchScript" if "torchscript" in settings.runtimes else ""
+    also = [
+        name for name, runtime in (("TorchScript", "torchscript"), ("ncnn", "ncnn")) if runtime in settings.runtimes
+    ]
     log(
-        f"[{variant}] exporting {', '.join(settings.precisions)} ONNX{torchscript} with export_model (opset "
-        f"{settings.opset})"
+        f"[{variant}] exporting {', '.join(settings.precisions)} ONNX{''.join(' and ' + a for a in also)} with "
+        f"export_model (opset {settings.opset})"
     )
     out_dir = os.path.join(tmp, variant)
     os.makedirs(out_dir, exist_ok=True)
@@ -161,6 +167,7 @@ def export_models(settings: SuiteSettings, variant: str, tmp: str, log: Log) -> 
         settings.precisions,
         "torchscript" in settings.runtimes,
         settings.opset,
+        "ncnn" in settings.runtimes,
     )
 
 
@@ -171,9 +178,10 @@ def prepare_models(settings: SuiteSettings, variant: Optional[str], tmp: str, lo
     paths = (
         [os.path.abspath(p) for p in settings.models]
         if exported is None
-        else [exported["onnx"][p] for p in settings.precisions]
+        else [exported["onnx"][p] for p in settings.precisions] + ([exported["ncnn"]] if exported["ncnn"] else [])
     )
-    contracts = [read_onnx_contract(p) for p in paths]
+    kinds = [file_kind(p) for p in paths]
+    contracts = [model_contract(p) for p in paths]
     first = contracts[0]
     for path, contract in zip(paths, contracts):
         if exported is None and settings.variants and contract.variant != settings.variants[0]:
@@ -190,15 +198,15 @@ def prepare_models(settings: SuiteSettings, variant: Optional[str], tmp: str, lo
                 f"--model {paths[0]} and {path} say different weights ({first.weights} vs "
                 f"{contract.weights}): parity against one PyTorch reference would mean nothing"
             )
-    by_precision: Dict[str, str] = {}
-    for path, contract in zip(paths, contracts):
-        if contract.precision in by_precision:
+    by_precision: Dict[Tuple[str, str], str] = {}
+    for path, kind, contract in zip(paths, kinds, contracts):
+        if (kind, contract.precision) in by_precision:
             raise BenchmarkError(
-                f"--model {by_precision[contract.precision]} and {path} are both "
-                f"{contract.precision}: give one file per precision"
+                f"--model {by_precision[kind, contract.precision]} and {path} are both {kind} "
+                f"{contract.precision}: give one file per format and precision"
             )
-        by_precision[contract.precision] = path
-    files = [ModelFile("onnx", p, c.precision) for p, c in zip(paths, contracts)]
+        by_precision[kind, contract.precision] = path
+    files = [ModelFile(k, p, c.precision) for p, k, c in zip(paths, kinds, contracts)]
     if exported is not None and exported["torchscript"]:
         files.append(ModelFile("torchscript", exported["torchscript"], "fp32"))
     if REFERENCE_RUNTIME in settings.runtimes:
@@ -215,20 +223,32 @@ def prepare_models(settings: SuiteSettings, variant: Optional[str], tmp: str, lo
         "files": [
             {
                 "path": p if exported is None else f"temporary export ({os.path.basename(p)})",
+                "kind": k,
                 "precision": c.precision,
-                "bytes": os.path.getsize(p),
+                "bytes": size_of(p),
                 "opset": c.opset,
                 "layout": c.layout,
                 "precision_details": c.precision_details,
             }
-            for p, c in zip(paths, contracts)
+            for p, k, c in zip(paths, kinds, contracts)
         ],
     }
-    return {"variant": first.variant, "contract": first, "files": files, "summary": summary}
+    return {
+        "variant": first.variant,
+        "contract": first,
+        "contracts": dict(zip(paths, contracts)),
+        "files": files,
+        "summary": summary,
+    }
 
 
-def backends_for(runtimes: List[str], files: List[ModelFile], given: bool) -> List[Backend]:
-    """Every runtime with every file it reads (registry: Runtime.reads); a runtime with no file is an error."""
+def backends_for(
+    runtimes: List[str], files: List[ModelFile], given: bool, reduced: Optional[Dict[str, Optional[str]]] = None
+) -> List[Backend]:
+    """Every runtime with every file it reads (registry: Runtime.reads); a runtime with no file is an error. A
+    runtime that takes an arithmetic policy runs an fp32 file pinned to fp32 and, where `reduced` names the reduced
+    arithmetic it computes in on this CPU, in that arithmetic too."""
+    reduced = reduced or {}
     backends = []
     for name in runtimes:
         runtime = get_runtime(name)
@@ -238,8 +258,48 @@ def backends_for(runtimes: List[str], files: List[ModelFile], given: bool) -> Li
             raise BenchmarkError(
                 f"--backends {name}: it reads {', '.join(runtime.reads)} files and this run has none{hint}"
             )
-        backends += [Backend(runtime.name, f) for f in readable]
+        for f in readable:
+            pinned = "fp32" if runtime.arithmetic and f.precision == "fp32" else None
+            backends.append(Backend(runtime.name, f, pinned))
+            if pinned and reduced.get(name):
+                backends.append(Backend(runtime.name, f, reduced[name]))
     return backends
+
+
+def probe_runtimes(names: List[str]) -> Dict[str, Optional[str]]:
+    """Worker side: {runtime: the reduced arithmetic it computes an fp32 file in on this CPU, or None}."""
+    return {name: get_runtime(name).reduced_arithmetic() for name in names}
+
+
+def record_gates(settings: SuiteSettings, models: dict, backends: List[Backend], log: Log) -> None:
+    """--gate: measure the gate of every reduced arithmetic among `backends` on this CPU (each in a worker process)
+    and record it in its file; the contracts are read again afterwards."""
+    from cgtrack_deploy.arithmetic_gate import gate_and_record
+
+    threads = max(settings.threads)
+    for backend in backends:
+        if backend.arithmetic in (None, "fp32") or backend.file.path is None:
+            continue
+        log(f"[{models['variant']}] gate of {backend.label} on this CPU ({threads} thread(s)), recorded in the file")
+        verdict = run_once(
+            threads,
+            f"gate of {backend.label}",
+            gate_and_record,
+            backend.file.path,
+            backend.runtime,
+            backend.arithmetic,
+            threads,
+        )
+        log(f"[{models['variant']}] {backend.label}: gate {'passed' if verdict['passed'] else 'FAILED'}")
+        models["contracts"][backend.file.path] = model_contract(backend.file.path)
+
+
+def backend_gate(models: dict, backend: Backend) -> dict:
+    """Whether the backend passed its gate (arithmetic.gate_status), from its file's contract as it is now."""
+    if backend.file.kind == "checkpoint":
+        return {"passed": None, "by": "the PyTorch reference"}
+    contract = models["contracts"][backend.file.path]
+    return gate_status(contract, backend.runtime, backend.arithmetic or "fp32")
 
 
 def check_reference_weights(backends: List[Backend], opened: Dict[str, dict], contract) -> None:
@@ -281,6 +341,7 @@ def time_interleaved(
             results[backend.label] = {
                 "runtime": backend.runtime,
                 "precision": backend.file.precision,
+                "arithmetic": backend.arithmetic or backend.file.precision,
                 "file": backend.file.path,
                 **opened,
             }
@@ -323,6 +384,9 @@ def measure_threads(
     variant = contract.variant
     runs = settings.runs_by_variant.get(variant, settings.runs)
     results, refused = time_interleaved(settings, backends, contract, threads, runs, crops, log)
+    for backend in backends:
+        if backend.label in results:
+            results[backend.label]["gate"] = backend_gate(models, backend)
     if not results:
         raise BenchmarkError(
             f"CGTrack-{variant.upper()} at {threads} thread(s): no backend to time, every one was refused: "
@@ -347,7 +411,7 @@ def measure_threads(
         "ort_profile": {},
     }
     for backend in backends:
-        if backend.file.kind != "onnx" or backend.label in refused:  # the deployable file, where it is right
+        if backend.file.kind not in ("onnx", "ncnn") or backend.label in refused:  # deployable files, where right
             continue
         log(f"[{variant} @{threads}t] tracker on {settings.tracker_frames} synthetic frames ({backend.label})")
         run["tracker"][backend.label] = run_once(
@@ -359,6 +423,7 @@ def measure_threads(
             threads,
             settings.tracker_frames,
             settings.seed,
+            backend.options,
         )
         if settings.profile and backend.runtime == "onnxruntime":
             log(f"[{variant} @{threads}t] onnxruntime profile ({backend.label})")
@@ -393,15 +458,21 @@ def run_suite(settings: SuiteSettings, log: Log = lambda msg: None) -> dict:
     }
     with tempfile.TemporaryDirectory(prefix="cgtrack-bench-") as tmp:
         variants: List[Optional[str]] = [None] if settings.models else list(settings.variants or ["t"])
+        arithmetic_runtimes = [n for n in settings.runtimes if get_runtime(n).arithmetic]
+        reduced = run_once(1, "runtime probe", probe_runtimes, arithmetic_runtimes) if arithmetic_runtimes else {}
+        report["reduced_arithmetic"] = reduced
         for variant in variants:
             models = prepare_models(settings, variant, tmp, log)
-            backends = backends_for(settings.runtimes, models["files"], given=bool(settings.models))
+            backends = backends_for(settings.runtimes, models["files"], given=bool(settings.models), reduced=reduced)
+            if settings.gate:
+                record_gates(settings, models, backends, log)
             crops = make_crops(settings.parity_inputs, models["contract"], seed=settings.seed)
             report["variants"][models["variant"]] = {
                 "model": models["summary"],
                 "threads": {str(n): run_threads(settings, models, backends, n, crops, log) for n in settings.threads},
             }
     report["targets"] = evaluate_targets(report)
+    report["fastest"] = fastest_passing(report)
     report["environment"]["load_average_end"] = load_average()
     report["wall_time_s"] = round(time.time() - start, 1)
     return report

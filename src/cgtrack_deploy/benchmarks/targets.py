@@ -189,3 +189,51 @@ def evaluate_targets(report: dict) -> dict:
         int8_size_target(variant),
     ]
     return {"variant": TARGET_VARIANT, "evaluated": True, "items": items}
+
+
+def fastest_passing(report: dict) -> dict:
+    """The fastest backend (lowest p50) of the run, over every variant and thread count, that passed its gate
+    (arithmetic.gate_status), the PyTorch reference aside; and the ones left out because their gate failed or was
+    never measured."""
+    best: Optional[dict] = None
+    left_out = {}
+    for variant, vres in report["variants"].items():
+        for threads, run in vres["threads"].items():
+            for label, res in run["backends"].items():
+                gate = res.get("gate") or {"passed": None, "by": "no gate status"}
+                if res["runtime"] == "pytorch":
+                    continue
+                if gate["passed"] is not True:
+                    left_out[label] = f"gate {'failed' if gate['passed'] is False else 'not measured'}: {gate['by']}"
+                    continue
+                p50 = res["latency"]["p50_ms"]
+                if best is None or p50 < best["p50_ms"]:
+                    best = {
+                        "variant": variant,
+                        "threads": int(threads),
+                        "label": label,
+                        "runtime": res["runtime"],
+                        "precision": res["precision"],
+                        "arithmetic": res.get("arithmetic", res["precision"]),
+                        "p50_ms": p50,
+                        "fps": res["latency"]["fps"],
+                        "gate": gate["by"],
+                    }
+    return {"best": best, "left_out": left_out}
+
+
+def fastest_line(report: dict) -> str:
+    """One line: the fastest runtime, precision and thread count on this CPU that passed its gate."""
+    fastest = report.get("fastest") or {}
+    best = fastest.get("best")
+    cpu = report["environment"]["cpu"]["model"]
+    left = fastest.get("left_out") or {}
+    tail = f"; left out: {'; '.join(f'{k} ({v})' for k, v in left.items())}" if left else ""
+    if best is None:
+        return f"Fastest on {cpu}: no backend passed its gate{tail}"
+    computes = "" if best["arithmetic"] == best["precision"] else f" computed in {best['arithmetic']}"
+    return (
+        f"Fastest on {cpu} that passed its gate: {best['runtime']}, {best['precision']} file{computes}, "
+        f"{best['threads']} thread(s): p50 {best['p50_ms']:.2f} ms ({best['fps']:.1f} fps), CGTrack-"
+        f"{best['variant'].upper()} ({best['gate']}){tail}"
+    )

@@ -30,7 +30,7 @@ class ModelFile:
     """A file a runtime reads: kind as registry.file_kind names it, and for the PyTorch reference without a
     checkpoint (path None) the weights it is rebuilt from (reference.build_reference_model)."""
 
-    kind: str  # "onnx", "torchscript" or "checkpoint"
+    kind: str  # "onnx", "ncnn", "torchscript" or "checkpoint"
     path: Optional[str]
     precision: str
     options: Dict[str, Any] = field(default_factory=dict)  # registry options (a checkpoint's variant)
@@ -41,10 +41,20 @@ class ModelFile:
 class Backend:
     runtime: str  # a registry name (cgtrack_deploy.runtimes.RUNTIMES)
     file: ModelFile
+    # for a runtime that takes an arithmetic policy (cgtrack_deploy.arithmetic): the arithmetic it is pinned to,
+    # fp32 or a reduced one it computes an fp32 file in on this CPU
+    arithmetic: Optional[str] = None
 
     @property
     def label(self) -> str:
-        return f"{self.runtime} {self.file.precision}"
+        if self.arithmetic in (None, "fp32"):
+            return f"{self.runtime} {self.file.precision}"
+        return f"{self.runtime} {self.arithmetic} arithmetic"
+
+    @property
+    def options(self) -> Dict[str, Any]:
+        """The registry options the backend is opened with."""
+        return {**self.file.options, **({} if self.arithmetic is None else {"arithmetic": self.arithmetic})}
 
     def open(self, threads: int):
         """The Network, through the registry, or the in-memory PyTorch reference rebuilt from its weights."""
@@ -54,7 +64,7 @@ class Backend:
             return reference_network(self.file.weights, threads)
         from cgtrack_deploy.runtimes import open_network
 
-        return open_network(self.file.path, runtime=self.runtime, threads=threads, **self.file.options)
+        return open_network(self.file.path, runtime=self.runtime, threads=threads, **self.options)
 
 
 def make_crops(k: int, contract, seed: int = 0) -> Dict[str, np.ndarray]:
@@ -153,7 +163,7 @@ def open_backend(backend: Backend, threads: int, crops: Dict[str, np.ndarray]) -
     start = time.perf_counter()
     network = backend.open(threads)
     load_s = time.perf_counter() - start
-    if backend.file.kind in ("onnx", "torchscript"):  # exported files carry a self-test; the reference does not
+    if backend.file.kind != "checkpoint":  # exported files carry a self-test; the reference does not
         try:
             run_self_test(network)
         except SelfTestError as e:

@@ -12,7 +12,7 @@ from .timing import summarize
 WARMUP_FRAMES = 5
 
 
-def tracker_fps(path: str, runtime: str, threads: int, frames: int, seed: int) -> dict:
+def tracker_fps(path: str, runtime: str, threads: int, frames: int, seed: int, options=None) -> dict:
     """Worker side: track `frames` frames of the synthetic clip (after WARMUP_FRAMES untimed ones)."""
     from cgtrack_deploy.synthetic import make_clip
     from cgtrack_deploy.tracker import Tracker
@@ -20,7 +20,7 @@ def tracker_fps(path: str, runtime: str, threads: int, frames: int, seed: int) -
     if frames < 1:
         raise InputError(f"--tracker-frames={frames}: must be at least 1")
     clip, boxes = make_clip(frames + WARMUP_FRAMES + 1, seed=seed)
-    tracker = Tracker.from_file(path, runtime=runtime, threads=threads, channel_order="BGR")
+    tracker = Tracker.from_file(path, runtime=runtime, threads=threads, channel_order="BGR", **(options or {}))
     tracker.initialize(clip[0], boxes[0])
     for frame in clip[1 : WARMUP_FRAMES + 1]:
         tracker.track(frame)

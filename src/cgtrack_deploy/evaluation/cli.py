@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from ..atomic import check_output_path, write_text_atomic
-from ..cli_support import run_command, warn_if_oversubscribed
+from ..cli_support import arithmetic_option, run_command, runtime_options, warn_if_oversubscribed
 from ..errors import CGTrackError
 from ..runtimes import runtime_names
 from . import report as report_module
@@ -54,7 +54,7 @@ def cli():
     "(<results>/<seq>.txt boxes, <seq>_time.txt seconds per frame). Finished sequences are "
     "skipped, so an interrupted run resumes."
 )
-@click.argument("model", type=click.Path(dir_okay=False))
+@click.argument("model", type=click.Path())
 @click.option("--dataset", "dataset_name", required=True, help=DATASET_HELP)
 @click.option("--root", required=True, type=click.Path(file_okay=False), help="dataset folder")
 @click.option("--sequences", default=None, help="comma-separated subset of sequence names")
@@ -69,8 +69,9 @@ def cli():
     "--runtime",
     type=click.Choice(runtime_names()),
     default=None,
-    help="runtime that runs the model [default: onnxruntime for .onnx files]",
+    help="runtime that runs the model [default: onnxruntime for .onnx files, ncnn for ncnn model folders]",
 )
+@arithmetic_option
 @click.option(
     "--threads",
     default=None,
@@ -111,6 +112,7 @@ def run(
     sequences,
     workers,
     runtime,
+    arithmetic,
     threads,
     skip_self_test,
     reacquire,
@@ -123,8 +125,10 @@ def run(
         raise click.UsageError("--ship-frames needs --cluster")
     if cluster and workers != 1:
         raise click.UsageError("--workers has no meaning with --cluster: each sequence is a task of the cluster")
-    if not Path(model).is_file():
+    if not Path(model).exists():
         raise CGTrackError(f"model file {model} does not exist")
+    if cluster and Path(model).is_dir():
+        raise CGTrackError(f"{model}: --cluster ships one model file to the nodes; give the .onnx file, not a folder")
     dataset = load_dataset(dataset_name, root, _sequence_list(sequences))
     results_dir = Path(results_dir or Path("results") / dataset.name / Path(model).stem)
     if results_dir.exists() and not results_dir.is_dir():
@@ -134,7 +138,13 @@ def run(
         root,
         "result file",
     )
-    factory = TrackerFactory(str(model), runtime=runtime, self_test=not skip_self_test, reacquire=reacquire)
+    factory = TrackerFactory(
+        str(model),
+        runtime=runtime,
+        self_test=not skip_self_test,
+        options=tuple(runtime_options(arithmetic).items()),
+        reacquire=reacquire,
+    )
     if cluster:
         _run_on_cluster(dataset, factory, results_dir, cluster, root, threads, ship_frames, quiet)
         return

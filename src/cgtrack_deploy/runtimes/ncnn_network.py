@@ -12,7 +12,7 @@ its packing (elements per SIMD lane group).
 
 from __future__ import annotations
 
-from typing import Any, Dict
+from typing import Any, Dict, Optional
 
 import numpy as np
 
@@ -34,6 +34,11 @@ def cpu_has_fp16_arithmetic() -> bool:
     return bool(ncnn.cpu_support_arm_asimdhp())
 
 
+def reduced_arithmetic() -> Optional[str]:
+    """What ncnn would compute an fp32 model in on this CPU by its own defaults: fp16 where it has the arithmetic."""
+    return "fp16" if cpu_has_fp16_arithmetic() else None
+
+
 class NcnnNetwork:
     runtime = "ncnn"
 
@@ -42,7 +47,7 @@ class NcnnNetwork:
         self.source, self.contract = folder.path, folder.contract
         self.threads = check_threads(threads)
         self.policy = check_policy(arithmetic, self.runtime, POLICIES)
-        self.choice = choose(arithmetic, self.runtime, self.contract, "fp16" if cpu_has_fp16_arithmetic() else None)
+        self.choice = choose(arithmetic, self.runtime, self.contract, reduced_arithmetic())
         self.arithmetic = self.choice.arithmetic
         self.net = ncnn.Net()
         opt = self.net.opt

@@ -10,7 +10,7 @@ and pins f32 otherwise, saying why in describe(); "native" takes OpenVINO's choi
 
 from __future__ import annotations
 
-from typing import Any, Dict
+from typing import Any, Dict, Optional
 
 import numpy as np
 
@@ -35,6 +35,12 @@ HINTS = {arithmetic: hint for hint, arithmetic in OV_PRECISIONS.items()}
 def default_precision(core) -> str:
     """The inference precision OpenVINO's CPU plugin picks on this CPU when given none, as an arithmetic name."""
     return OV_PRECISIONS.get(_type_name(core.get_property("CPU", "INFERENCE_PRECISION_HINT")), "fp32")
+
+
+def reduced_arithmetic() -> Optional[str]:
+    """OpenVINO's own inference precision on this CPU, when it is not f32."""
+    choice = default_precision(ov.Core())
+    return None if choice == "fp32" else choice
 
 
 def compiled_precision(compiled) -> str:

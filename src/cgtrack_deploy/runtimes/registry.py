@@ -8,6 +8,7 @@ to install for it. Adding a runtime is one module and one row here.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 import os
 import zipfile
@@ -15,9 +16,10 @@ from dataclasses import dataclass
 from typing import Dict, Optional, Tuple
 
 from ..errors import CGTrackError, ModelFileError, RuntimeUnavailableError
+from ..metadata import ModelContract
 from ..ncnn_file import CONTRACT as NCNN_CONTRACT
 from ..ncnn_file import PARTS as NCNN_PARTS
-from ..ncnn_file import is_model_folder
+from ..ncnn_file import is_model_folder, read_folder
 from .base import Network, check_model_file
 
 
@@ -27,6 +29,19 @@ class Runtime:
     target: str  # "module:Class" of the Network implementation
     reads: Tuple[str, ...]  # model-file kinds (file_kind)
     install: str  # what provides it
+    package: str  # the module it imports, to tell whether it is installed without importing it
+    arithmetic: bool = False  # takes an `arithmetic` policy (cgtrack_deploy.arithmetic) for fp32 files
+
+    def installed(self) -> bool:
+        return importlib.util.find_spec(self.package) is not None
+
+    def reduced_arithmetic(self) -> Optional[str]:
+        """The reduced arithmetic this runtime computes an fp32 file in on this CPU by its own choice, or None
+        (imports the runtime)."""
+        if not self.arithmetic:
+            return None
+        module = importlib.import_module(self.target.split(":")[0])
+        return module.reduced_arithmetic()
 
     def network_class(self):
         module_name, class_name = self.target.split(":")
@@ -43,22 +58,38 @@ class Runtime:
 RUNTIMES: Dict[str, Runtime] = {
     r.name: r
     for r in (
-        Runtime("onnxruntime", "cgtrack_deploy.runtimes.ort_network:OrtNetwork", ("onnx",), "cgtrack-deploy"),
+        Runtime(
+            "onnxruntime", "cgtrack_deploy.runtimes.ort_network:OrtNetwork", ("onnx",), "cgtrack-deploy", "onnxruntime"
+        ),
         Runtime(
             "openvino",
             "cgtrack_deploy.runtimes.openvino_network:OpenVinoNetwork",
             ("onnx",),
             "'cgtrack-deploy[openvino]'",
+            "openvino",
+            arithmetic=True,
         ),
-        Runtime("ncnn", "cgtrack_deploy.runtimes.ncnn_network:NcnnNetwork", ("ncnn",), "'cgtrack-deploy[ncnn]'"),
+        Runtime(
+            "ncnn",
+            "cgtrack_deploy.runtimes.ncnn_network:NcnnNetwork",
+            ("ncnn",),
+            "'cgtrack-deploy[ncnn]'",
+            "ncnn",
+            arithmetic=True,
+        ),
         Runtime(
             "torchscript",
             "cgtrack_deploy.export.torch_network:TorchScriptNetwork",
             ("torchscript",),
             "'cgtrack-deploy[export]'",
+            "torch",
         ),
         Runtime(
-            "pytorch", "cgtrack_deploy.export.torch_network:PyTorchNetwork", ("checkpoint",), "'cgtrack-deploy[export]'"
+            "pytorch",
+            "cgtrack_deploy.export.torch_network:PyTorchNetwork",
+            ("checkpoint",),
+            "'cgtrack-deploy[export]'",
+            "torch",
         ),
     )
 }
@@ -94,6 +125,18 @@ def file_kind(path) -> str:
         f"{path}: not a model file this toolkit reads (.onnx, an ncnn model folder, a TorchScript archive, or a "
         f"checkpoint {'/'.join(CHECKPOINT_SUFFIXES)})"
     )
+
+
+def model_contract(path) -> ModelContract:
+    """The contract a model file or folder carries (ONNX header or ncnn cgtrack.json), read without a runtime."""
+    kind = file_kind(path)
+    if kind == "onnx":
+        from .ort_network import read_onnx_contract
+
+        return read_onnx_contract(path)
+    if kind == "ncnn":
+        return read_folder(path).contract
+    raise ModelFileError(f"{os.fspath(path)}: a {kind} file; its contract is read by its runtime")
 
 
 def get_runtime(name: str) -> Runtime:

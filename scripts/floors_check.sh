@@ -10,7 +10,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CACHE=${CGTRACK_FLOORS_CACHE:-/var/cache/cgtrack-deploy/floors}
-CHECKPOINT=${CGTRACK_CHECKPOINT:-/work/shared/models/cgtrack_t_synth.pth}
+# the trained CGTrack-T of the workplace's shared folder, beside the repository (../shared/models/README.md)
+CHECKPOINT=${CGTRACK_CHECKPOINT:-$(cd .. && pwd)/shared/models/cgtrack_t_synth.pth}
 FRAMES=${FLOORS_FRAMES:-12}
 JETSON=("onnxruntime==1.23.*" "opencv-python-headless<5")
 HOST_PYTHON=${HOST_PYTHON:-/usr/bin/python3}
@@ -44,7 +45,10 @@ find "$WORK/src" -name __pycache__ -prune -exec rm -rf {} +
 wheel=$(bash scripts/arm/build_wheel.sh "$WORK/wheel")
 log "preparing the models, frames and this host's boxes"
 model_list=$(bash scripts/arm/prepare.sh "$WORK" "$CHECKPOINT" "$(dirname "$CACHE")" "$FRAMES")
-read -r -a models <<<"$model_list"
+read -r -a all_models <<<"$model_list"
+# the onnxruntime pairs: these environments test the base install's floors, without the ncnn and openvino extras
+models=()
+for m in "${all_models[@]}"; do [[ $m == *@* ]] || models+=("$m"); done
 mapfile -t tests < <(grep -v '^#' scripts/arm/floors_tests.txt)
 
 # Other library versions than this host's crop and resize a little differently (0.05 px free-running on the

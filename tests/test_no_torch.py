@@ -85,6 +85,23 @@ def test_tracks_a_clip_without_torch(blocker_dir, red_onnx, tmp_path):
     assert sum(ious) / len(ious) > 0.7  # it really tracked, not just ran
 
 
+@pytest.mark.torch
+def test_ncnn_folder_tracks_without_torch(blocker_dir, red_onnx, tmp_path):
+    """An ncnn model folder (made here, where torch is) loads, passes its self-test and tracks torch-free."""
+    pytest.importorskip("ncnn")
+    pytest.importorskip("pnnx")
+    from helpers.ncnn_models import ncnn_from_onnx
+
+    folder = ncnn_from_onnx(red_onnx, tmp_path / "red.ncnn")
+    script = TRACK_SCRIPT.format(blocked=BLOCKED, n=40) + "assert tracker.network.runtime == 'ncnn'\n"
+    result = run_blocked(blocker_dir, ["-c", script, str(folder)], cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    out = json.loads(result.stdout.strip().splitlines()[-1])
+    assert out["loaded"] == [] and len(out["boxes"]) == 39
+    ious = [_iou(b, g) for b, g in zip(out["boxes"], out["gt"][1:])]
+    assert sum(ious) / len(ious) > 0.7
+
+
 def test_exported_model_tracks_without_torch(blocker_dir, exported_t_onnx, tmp_path):
     """The real exported CGTrack-T file (random weights) loads and runs torch-free."""
     path, _ = exported_t_onnx

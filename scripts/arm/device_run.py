@@ -6,7 +6,10 @@ Same-state (with --states): before frame k the tracker's box is set to the refer
 is compared at a time and a small difference cannot grow into a different path.
 
 Usage: python device_run.py --frames F.npz --out OUT.json [--states HOST.json --same-state int8,fp16]
-       NAME=KIND:PATH...   (KIND: the clip the model tracks, "texture" or "red")
+       [--arithmetic fp32] NAME=KIND:PATH[@RUNTIME/ARITHMETIC]...
+       (KIND: the clip the model tracks, "texture" or "red"; RUNTIME and ARITHMETIC: the runtime and the arithmetic
+       policy it opens the model with, default the model's own runtime; --arithmetic overrides every policy, as
+       this host's reference run does with fp32)
 """
 
 import argparse
@@ -40,6 +43,7 @@ def main() -> None:
     parser.add_argument("--states")
     parser.add_argument("--same-state", default="")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--arithmetic")
     parser.add_argument("models", nargs="+")
     args = parser.parse_args()
     clips = np.load(args.frames)
@@ -49,19 +53,27 @@ def main() -> None:
     for item in args.models:
         start = time.perf_counter()
         name, _, rest = item.partition("=")
-        kind, _, path = rest.partition(":")
-        network = open_network(path, threads=args.threads)
+        kind, _, rest = rest.partition(":")
+        path, _, how = rest.partition("@")
+        runtime, _, policy = how.partition("/")
+        options = {"arithmetic": args.arithmetic or policy} if policy else {}
+        network = open_network(path, runtime=runtime or None, threads=args.threads, **options)
         self_test = run_self_test(network)
         states = reference[name]["boxes"] if name in same_state else None
         boxes = track(Tracker(network), clips[f"{kind}_frames"], clips[f"{kind}_init"], states)
+        described = network.describe()
         result["models"][name] = {
+            "runtime": described["runtime"],
             "precision": network.contract.precision,
+            "arithmetic": described.get("arithmetic", network.contract.precision),
+            "arithmetic_reason": described.get("arithmetic_reason"),
             "self_test": self_test,
             "mode": "same-state" if states is not None else "free-running",
             "boxes": boxes,
         }
         print(
-            f"{name}: self-test max box diff {self_test['box_px']:.3g} px; {len(boxes)} boxes; "
+            f"{name}: {described['runtime']}, {result['models'][name]['arithmetic']} arithmetic; self-test max box "
+            f"diff {self_test['box_px']:.3g} px; {len(boxes)} boxes; "
             f"{time.perf_counter() - start:.0f} s",
             flush=True,
         )

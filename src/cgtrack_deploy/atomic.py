@@ -97,6 +97,11 @@ def check_output_path(
     except OSError as e:
         raise OutputPathError(f"output {str(path)!r}: {e.strerror}") from None
     if st is not None:
+        if replaceable_dir is not None and not stat.S_ISDIR(st.st_mode):
+            raise OutputPathError(
+                f"output {str(path)!r} exists and is not a folder; this output is a model folder, which never "
+                f"replaces a file or a symlink (even with --force)"
+            )
         if stat.S_ISDIR(st.st_mode) and replaceable_dir is None:
             raise OutputPathError(f"output {str(path)!r} is a directory; give a file name")
         if stat.S_ISDIR(st.st_mode) and replaceable_dir is not None and not replaceable_dir(path):

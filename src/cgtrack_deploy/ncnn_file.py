@@ -25,6 +25,7 @@ PARAM, BIN, CONTRACT = "model.ncnn.param", "model.ncnn.bin", "cgtrack.json"
 PARTS = (PARAM, BIN)
 KIND = "cgtrack-deploy ncnn model"
 PARAM_MAGIC = "7767517"
+NOT_COMPUTED = ("Input", "MemoryData", "Split")  # layers whose blobs hold inputs, constants or copies as given
 
 
 def is_model_folder(path) -> bool:
@@ -49,9 +50,16 @@ class ParamGraph:
     inputs: List[str] = field(default_factory=list)
     produced: List[str] = field(default_factory=list)
 
+    computed: List[str] = field(default_factory=list)  # produced by layers other than NOT_COMPUTED
+
     @property
     def blobs(self) -> set:
         return set(self.produced)
+
+    def first_computed(self) -> str:
+        if not self.computed:
+            raise ModelFileError("the ncnn graph computes nothing (only inputs, constants and copies)")
+        return self.computed[0]
 
 
 def parse_param(text: str, source: str) -> ParamGraph:
@@ -73,6 +81,8 @@ def parse_param(text: str, source: str) -> ParamGraph:
             raise ModelFileError(f"{source}: layer {tokens[1]} lists fewer blobs than it declares")
         graph.layer_types[kind] = graph.layer_types.get(kind, 0) + 1
         graph.produced += names[n_in:]
+        if kind not in NOT_COMPUTED:
+            graph.computed += names[n_in:]
         if kind == "Input":
             graph.inputs += names[n_in:]
     return graph

@@ -118,11 +118,13 @@ def write(
     info["graph_failures"] = failures
     info["intermediate_opset"] = info.pop("opset")
     info["exporter"] = f"{info['exporter']} (opset {info['intermediate_opset']}), then {info['converter']}"
-    if (path / ncnn_file.PARAM).is_file():
-        embed(path, contract)
+    embed(path, contract)
     return info
 
 
 def embed(path: Path, contract: ModelContract) -> None:
-    """Rewrite the folder's cgtrack.json with `contract` and the fingerprints of its parts as they are now."""
+    """Rewrite the folder's cgtrack.json with `contract` and the fingerprints of its parts as they are now; a
+    folder pnnx wrote no graph into (a failed conversion, already a graph failure) gets none."""
+    if not (Path(path) / ncnn_file.PARAM).is_file():
+        return
     write_json_atomic(Path(path) / ncnn_file.CONTRACT, ncnn_file.make_record(os.fspath(path), contract))

@@ -6,8 +6,8 @@ arithmetic only on a CPU that has fp16 arithmetic (ARMv8.2 `asimdhp`: Cortex-A55
 when the file carries a passed ncnn fp16 gate; "fp16" asks for it ungated, "fp32" never. ncnn's own defaults turn
 fp16 on wherever the CPU has it, so every option is set here explicitly.
 
-describe() reports what ncnn used, read off a blob it computed: its element size (2 bytes: fp16 storage) and
-its packing (elements per SIMD lane group).
+describe() reports what ncnn used, read off the blobs it computed: their element size (2 bytes: fp16 storage) and
+their packing (elements per SIMD lane group).
 """
 
 from __future__ import annotations
@@ -62,8 +62,8 @@ class NcnnNetwork:
             raise ModelFileError(f"{folder.bin}: ncnn cannot load these weights for {folder.param}")
         self._inputs = [self.contract.input_names[role] for role in INPUT_NAMES]
         self._outputs = [self.contract.output_names[role] for role in self.contract.output_order]
-        # the first layer's output, to read what ncnn stores its activations as
-        self._probe_blob = next(b for b in folder.graph.produced if b not in self._inputs)
+        # the first blob a layer computes (not an input, a constant or a copy), to read ncnn's packing off
+        self._probe_blob = folder.graph.first_computed()
         self._used = self._probe_call()
         if self.arithmetic == "fp16" and not self._used["fp16_storage"]:
             self.choice = Choice("fp32", f"{self.choice.reason}; but ncnn kept its activations in fp32")
@@ -76,8 +76,8 @@ class NcnnNetwork:
         return ex
 
     def _probe_call(self) -> Dict[str, Any]:
-        """One call on zero crops: the output shapes against the contract (the param file has none), and how
-        ncnn stored a computed blob."""
+        """Calls on zero crops: the output shapes against the contract (the param file has none), and how ncnn
+        stored the blobs it computed (the first one, and the outputs before their conversion to fp32)."""
         shapes = [self.contract.inputs[role]["shape"] for role in INPUT_NAMES]
         ex = self._extractor(*(np.zeros(shape, np.float32) for shape in shapes))
         found = {}
@@ -91,15 +91,17 @@ class NcnnNetwork:
             found,
             source=self.source,
         )
-        # type 1: the blob as stored, packing and element type kept; a fresh extractor, as lightmode has freed
+        # type 1: each blob as stored, packing and element type kept; a fresh extractor, as lightmode has freed
         # the blobs the outputs no longer need
-        status, packed = self._extractor(*(np.zeros(shape, np.float32) for shape in shapes)).extract(
-            self._probe_blob, 1
-        )
-        if status != 0:
-            raise ModelFileError(f"{self.source}: ncnn cannot compute blob {self._probe_blob!r} (status {status})")
-        element_bytes = packed.elemsize // max(1, packed.elempack)
-        return {"fp16_storage": element_bytes == 2, "elempack": int(packed.elempack)}
+        fresh = self._extractor(*(np.zeros(shape, np.float32) for shape in shapes))
+        stored = {}
+        for name in [self._probe_blob, *self._outputs]:
+            status, packed = fresh.extract(name, 1)
+            if status != 0:
+                raise ModelFileError(f"{self.source}: ncnn cannot compute blob {name!r} (status {status})")
+            stored[name] = packed
+        fp16 = [name for name, mat in stored.items() if mat.elemsize // max(1, mat.elempack) == 2]
+        return {"fp16_storage": bool(fp16), "elempack": int(stored[self._probe_blob].elempack)}
 
     def __call__(self, template: np.ndarray, search: np.ndarray) -> Dict[str, np.ndarray]:
         ex = self._extractor(template, search)

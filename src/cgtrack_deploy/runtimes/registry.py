@@ -108,6 +108,8 @@ def file_kind(path) -> str:
             f".onnx file, an ncnn model folder, a TorchScript archive or a checkpoint"
         )
     path = check_model_file(path)
+    if os.path.basename(path) in NCNN_PARTS:
+        raise ModelFileError(f"{path}: part of an ncnn model: give its folder, {os.path.dirname(path) or '.'}")
     suffix = os.path.splitext(path)[1].lower()
     if suffix == ".onnx":
         return "onnx"
@@ -119,8 +121,6 @@ def file_kind(path) -> str:
         return "checkpoint"
     if suffix in CHECKPOINT_SUFFIXES:
         return "checkpoint"
-    if os.path.basename(path) in NCNN_PARTS:
-        raise ModelFileError(f"{path}: part of an ncnn model: give its folder, {os.path.dirname(path) or '.'}")
     raise ModelFileError(
         f"{path}: not a model file this toolkit reads (.onnx, an ncnn model folder, a TorchScript archive, or a "
         f"checkpoint {'/'.join(CHECKPOINT_SUFFIXES)})"

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from typing import BinaryIO, Dict, Iterator, Tuple, Union
+from typing import BinaryIO, Dict, Iterator, Optional, Tuple, Union
 
 from .errors import ModelFileError
 
@@ -96,35 +96,47 @@ def _number(entry: Dict[int, FieldValue], number: int) -> int:
     return value
 
 
+def _top_level(stream: BinaryIO, size: int, read: Tuple[int, ...]) -> Iterator[Tuple[int, int, int, Optional[bytes]]]:
+    """(field number, start offset, end offset, payload) of each top-level field of the ModelProto in `stream`;
+    the payload is read only for the length-delimited fields numbered in `read` (None otherwise: the graph is
+    skipped with a seek). EOFError for a field that runs past `size`."""
+    while stream.tell() < size:
+        start = stream.tell()
+        key = _read_varint(stream)
+        number, wire = key >> 3, key & 7
+        payload = None
+        if wire == _VARINT:
+            _read_varint(stream)
+        elif wire in (_FIXED64, _FIXED32):
+            stream.seek(8 if wire == _FIXED64 else 4, os.SEEK_CUR)
+        elif wire == _LEN:
+            length = _read_varint(stream)
+            if stream.tell() + length > size:
+                raise EOFError
+            if number in read:
+                payload = stream.read(length)
+            else:
+                stream.seek(length, os.SEEK_CUR)
+        else:
+            raise ValueError(f"wire type {wire}")
+        yield number, start, stream.tell(), payload
+
+
 def read_header(path) -> OnnxHeader:
     """Opsets and metadata of the ONNX file at `path`; ModelFileError if it is not a readable ONNX model."""
     path = os.fspath(path)
     header = OnnxHeader()
-    size = os.path.getsize(path)
     try:
         with open(path, "rb") as stream:
-            while stream.tell() < size:
-                key = _read_varint(stream)
-                number, wire = key >> 3, key & 7
-                if wire == _VARINT:
-                    _read_varint(stream)
-                elif wire in (_FIXED64, _FIXED32):
-                    stream.seek(8 if wire == _FIXED64 else 4, os.SEEK_CUR)
-                elif wire == _LEN:
-                    length = _read_varint(stream)
-                    if stream.tell() + length > size:
-                        raise EOFError
-                    if number in (_OPSET_IMPORT, _METADATA_PROPS):
-                        entry = _strings(stream.read(length))
-                        if number == _OPSET_IMPORT:
-                            header.opsets[_text(entry, 1)] = _number(entry, 2)
-                        else:
-                            header.metadata[_text(entry, 1)] = _text(entry, 2)
-                    else:
-                        header.has_graph |= number == _GRAPH
-                        stream.seek(length, os.SEEK_CUR)
+            for number, _, _, payload in _top_level(stream, os.path.getsize(path), (_OPSET_IMPORT, _METADATA_PROPS)):
+                header.has_graph |= number == _GRAPH
+                if payload is None:
+                    continue
+                entry = _strings(payload)
+                if number == _OPSET_IMPORT:
+                    header.opsets[_text(entry, 1)] = _number(entry, 2)
                 else:
-                    raise ValueError(f"wire type {wire}")
+                    header.metadata[_text(entry, 1)] = _text(entry, 2)
     except EOFError:
         raise ModelFileError(f"{path}: truncated ONNX file (ends inside a field)") from None
     except (ValueError, UnicodeDecodeError) as e:
@@ -182,23 +194,9 @@ def replace_metadata(path, entries: Dict[str, str]) -> None:
     read_header(path)  # a readable ONNX model, or ModelFileError
     size = os.path.getsize(path)
     with open(path, "rb") as source, atomic_output(path, suffix=".tmp.onnx") as tmp, open(tmp, "wb") as target:
-        while source.tell() < size:
-            start = source.tell()
-            key = _read_varint(source)
-            number, wire = key >> 3, key & 7
-            if wire == _VARINT:
-                _read_varint(source)
-            elif wire in (_FIXED64, _FIXED32):
-                source.seek(8 if wire == _FIXED64 else 4, os.SEEK_CUR)
-            else:
-                length = _read_varint(source)
-                if number == _METADATA_PROPS:
-                    entry = _strings(source.read(length))
-                    if _text(entry, 1) in entries:
-                        continue
-                else:
-                    source.seek(length, os.SEEK_CUR)
-            end = source.tell()
+        for _, start, end, payload in list(_top_level(source, size, (_METADATA_PROPS,))):
+            if payload is not None and _text(_strings(payload), 1) in entries:
+                continue  # replaced below
             source.seek(start)
             remaining = end - start
             while remaining:

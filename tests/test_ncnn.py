@@ -363,7 +363,7 @@ def test_a_folder_without_a_record_is_not_a_model(red_copy):
     (red_copy / ncnn_file.CONTRACT).unlink()
     with pytest.raises(ModelFileError) as excinfo:
         open_network(red_copy, threads=1)
-    assert_one_line(excinfo, "a folder, but not an ncnn model of this toolkit (no cgtrack.json)")
+    assert_one_line(excinfo, "is not a regular file, nor an ncnn model folder of this toolkit (it has no cgtrack.json)")
     with pytest.raises(ModelFileError) as excinfo:
         ncnn_file.read_folder(red_copy)
     assert_one_line(excinfo, "not an ncnn model of this toolkit (no cgtrack.json)")

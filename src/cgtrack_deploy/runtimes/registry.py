@@ -104,8 +104,8 @@ def file_kind(path) -> str:
         if is_model_folder(path):
             return "ncnn"
         raise ModelFileError(
-            f"{os.fspath(path)}: a folder, but not an ncnn model of this toolkit (no {NCNN_CONTRACT}); a model is an "
-            f".onnx file, an ncnn model folder, a TorchScript archive or a checkpoint"
+            f"{os.fspath(path)}: is not a regular file, nor an ncnn model folder of this toolkit (it has no "
+            f"{NCNN_CONTRACT})"
         )
     path = check_model_file(path)
     if os.path.basename(path) in NCNN_PARTS:

@@ -13,7 +13,7 @@ import sys
 
 from cgtrack_deploy.arithmetic import gate_record
 from cgtrack_deploy.benchmarks.environment import cpu_features, parse_cpuinfo
-from cgtrack_deploy.runtimes import open_network
+from cgtrack_deploy.runtimes import file_kind, get_runtime, open_network
 from cgtrack_deploy.runtimes.registry import model_contract
 
 ARITHMETIC_RUNTIMES = ("ncnn", "openvino")
@@ -25,6 +25,22 @@ def backends(report):
             yield from run["backends"].items()
 
 
+def attempted(report, runtime: str, arithmetic: str) -> list:
+    """Labels of the backends of `runtime` that computed in `arithmetic`, timed or refused by their self-test."""
+    labels = [
+        label
+        for label, res in backends(report)
+        if res["runtime"] == runtime and res["describe"].get("arithmetic") == arithmetic
+    ]
+    refused = {
+        label
+        for variant in report["variants"].values()
+        for run in variant["threads"].values()
+        for label in run.get("refused", {})
+    }
+    return labels + sorted(label for label in refused if label == f"{runtime} {arithmetic} arithmetic")
+
+
 def arithmetic_problems(report, fp16_cpu: bool, gated: bool) -> list:
     problems = []
     reduced = report.get("reduced_arithmetic", {})
@@ -34,31 +50,35 @@ def arithmetic_problems(report, fp16_cpu: bool, gated: bool) -> list:
         expected = "fp16" if fp16_cpu else None
         if reduced.get(runtime) != expected:
             problems.append(f"{runtime} computes fp32 files in {reduced.get(runtime)} here, expected {expected}")
-        timed = [
-            label
-            for label, res in backends(report)
-            if res["runtime"] == runtime and res["describe"].get("arithmetic") == "fp16"
-        ]
-        if bool(timed) != fp16_cpu:
-            problems.append(f"{runtime} fp16 arithmetic timed: {timed}, CPU has fp16 arithmetic: {fp16_cpu}")
-    for label, res in backends(report):
-        if res["arithmetic"] == res["precision"] or not gated:
+        ran = attempted(report, runtime, "fp16")
+        if bool(ran) != fp16_cpu:
+            problems.append(f"{runtime} fp16 arithmetic ran: {ran}, CPU has fp16 arithmetic: {fp16_cpu}")
+        if gated and expected:
+            problems += gate_problems(report, runtime, expected)
+    return problems
+
+
+def gate_problems(report, runtime: str, arithmetic: str) -> list:
+    """--gate ran: each file this runtime reads carries a measured verdict, and its default policy follows it."""
+    problems = []
+    for path in report["settings"]["models"]:
+        if file_kind(path) not in get_runtime(runtime).reads:
             continue
-        if res["gate"]["passed"] is None:
-            problems.append(f"{label}: --gate ran, yet no verdict: {res['gate']['by']}")
+        record = gate_record(model_contract(path), runtime, arithmetic)
+        if record is None:
+            problems.append(f"{path}: --gate ran, yet the file carries no {runtime} {arithmetic} gate")
             continue
-        record = gate_record(model_contract(res["file"]), res["runtime"], res["arithmetic"])
-        if record is None or record["passed"] != res["gate"]["passed"]:
-            problems.append(f"{label}: the file's recorded gate {record} differs from the report's {res['gate']}")
-            continue
-        auto = open_network(res["file"], runtime=res["runtime"], threads=1).arithmetic
-        want = res["arithmetic"] if record["passed"] else "fp32"
+        auto = open_network(path, runtime=runtime, threads=1).arithmetic
+        want = arithmetic if record["passed"] else "fp32"
         if auto != want:
-            problems.append(f"{label}: gate passed={record['passed']}, yet the default policy computes {auto}")
+            problems.append(
+                f"{path}: {runtime} {arithmetic} gate passed={record['passed']}, default policy computes {auto}"
+            )
+        figures = record["figures"]
+        measured = f"box IoU p5 {figures['iou_p5']:.3f} on {figures['frames']} frames" if figures else "no figures"
         print(
-            f"cgtrack-bench --gate: {label}: {'passed' if record['passed'] else 'FAILED'} (box IoU p5 "
-            f"{record['figures']['iou_p5']:.3f} on {record['figures']['frames']} frames); the default policy now "
-            f"computes {auto}"
+            f"cgtrack-bench --gate: {runtime} {arithmetic} on {path}: {'passed' if record['passed'] else 'FAILED'} "
+            f"({measured}; {'; '.join(record['failures']) or 'no failures'}); the default policy now computes {auto}"
         )
     return problems
 

@@ -20,7 +20,7 @@ from typing import Any, Callable, Dict
 from . import ncnn_file, onnx_file
 from .arithmetic import GATES_KEY, gate_key
 from .atomic import write_json_atomic
-from .errors import InputError
+from .errors import InputError, NetworkOutputError
 from .export.precision_gate import GateSet, GateThresholds, format_figures, gate_clips, gate_sets_run
 from .metadata import KEY_PREFIX, ModelContract
 from .runtimes import file_kind, open_network
@@ -54,12 +54,16 @@ def run_gate(
     reference = open_network(path, runtime=runtime, threads=threads, arithmetic="fp32")
     log(f"{gate_key(runtime, arithmetic)} gate: {clips} held-out clips x {frames} frames")
     gate_set = GateSet("held-out clips", gate_clips(clips, frames)).track_reference(reference)
-    figures = gate_sets_run(candidate, [gate_set], thresholds)
-    log(format_figures(figures, gate_key(runtime, arithmetic)))
+    try:
+        figures = gate_sets_run(candidate, [gate_set], thresholds)
+        log(format_figures(figures, gate_key(runtime, arithmetic)))
+    except NetworkOutputError as e:  # an overflow in the reduced arithmetic: a failed gate, not a failed run
+        figures = {"passed": False, "failures": [f"the network returns NaN or infinite values ({e})"]}
+        log(f"{gate_key(runtime, arithmetic)} gate: {figures['failures'][0]}")
     return {
         "passed": figures["passed"],
         "failures": figures["failures"],
-        "figures": {key: figures[key] for key in SUMMARY},
+        "figures": {key: figures[key] for key in SUMMARY if key in figures},
         "thresholds": thresholds.to_dict(),
         "cpu": describe_cpu()["model"],
         "runtime_version": described["version"],

@@ -92,6 +92,7 @@ def test_red_model_run_times_both_runtimes_on_the_same_file(red_run, red_onnx):
     assert variant["model"]["files"] == [
         {
             "path": str(red_onnx),
+            "kind": "onnx",
             "precision": "fp32",
             "bytes": red_onnx.stat().st_size,
             "opset": 17,
@@ -99,8 +100,11 @@ def test_red_model_run_times_both_runtimes_on_the_same_file(red_run, red_onnx):
             "precision_details": {},
         }
     ]
+    # OpenVINO also computes the fp32 file in the reduced precision it picks by itself on this CPU, if any
+    reduced = data["reduced_arithmetic"]["openvino"]
+    expected = {"onnxruntime fp32", "openvino fp32"} | ({f"openvino {reduced} arithmetic"} if reduced else set())
     for n, run in variant["threads"].items():
-        assert set(run["backends"]) == {"onnxruntime fp32", "openvino fp32"}
+        assert set(run["backends"]) == expected
         for res in run["backends"].values():
             lat = res["latency"]
             assert lat["runs"] == 3 and len(res["times_ms"]) == 3
@@ -114,7 +118,7 @@ def test_red_model_run_times_both_runtimes_on_the_same_file(red_run, red_onnx):
         measured = {lib: r["fp32"]["median"] for lib, r in gemm["per_library"].items() if r["available"]}
         assert gemm["fp32_gflops"] == max(measured.values()) and gemm["int8_gops"] > 0
         assert run["other_load_cores"] is None or run["other_load_cores"] >= 0
-        assert set(run["tracker"]) == {"onnxruntime fp32", "openvino fp32"}  # Tracker.from_file per runtime
+        assert set(run["tracker"]) == expected  # Tracker.from_file per runtime and arithmetic
         for tracker in run["tracker"].values():
             assert tracker["frames"] == 3 and 0 <= tracker["outside_network_share"] < 1
         (prof,) = run["ort_profile"].values()
@@ -155,7 +159,10 @@ def test_red_model_run_markdown_and_terminal_table(red_run):
     assert "- Machine: " in md and "clock" in md and "lacks" in md
     assert "openvino fp32 (as opened at 1 thread(s)):" in md and "INFERENCE_PRECISION_HINT=f32" in md
     rows = [line for line in md.splitlines() if line.startswith("| T |")]
-    assert len(rows) == 4 + 4 + 2  # latency and tracker rows: 2 runtimes x 2 thread counts; GEMM rows
+    backends = 3 if json.loads((out / "r.json").read_text())["reduced_arithmetic"]["openvino"] else 2
+    # latency and tracker rows: each backend (OpenVINO's reduced arithmetic too, where it has one) x 2 thread counts;
+    # GEMM rows
+    assert len(rows) == 2 * backends + 2 * backends + 2
     tables = markdown_tables(md)
     assert len(tables) == 4  # latency, tracker, one profile table (both thread counts as columns), GEMM
     profile = next(t for t in tables if t[0].startswith("| op |"))
@@ -353,7 +360,7 @@ def _processes_with(marker: str, exclude: int = -1) -> list:
         (["--variant", "x"], "choose from t, s, b"),
         (
             ["--backends", "onnx,tensorrt"],
-            "choose from onnxruntime, openvino, torchscript, pytorch, onnx (= onnxruntime)",
+            "choose from onnxruntime, openvino, ncnn, torchscript, pytorch, onnx (= onnxruntime)",
         ),
         (["--precision", "int4"], "choose from fp32, fp16, int8"),
         (["--runs", "0"], "--runs=0: must be at least 1"),
@@ -404,13 +411,13 @@ def test_refused_before_measuring(make_args, message, red_onnx, tmp_path):
     assert "GEMM" not in result.output  # nothing was measured
 
 
-def test_default_backends_are_those_that_read_the_run_s_files():
+def test_default_backends_are_those_that_read_the_run_s_files(red_onnx):
     from cgtrack_deploy.benchmarks.cli import default_backends
     from cgtrack_deploy.runtimes import get_runtime
 
     exported = default_backends([]).split(",")
     assert "torchscript" in exported and "onnxruntime" in exported
-    given = default_backends(["m.onnx"]).split(",")
+    given = default_backends([red_onnx]).split(",")
     assert "pytorch" in given  # the reference, rebuilt from the file's weights
     assert all("onnx" in get_runtime(name).reads for name in given if name != "pytorch")
 

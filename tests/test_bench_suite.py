@@ -64,7 +64,11 @@ def test_exported_with_export_model_against_eager(tmp_path):
 
     run = data["variants"]["t"]["threads"]["1"]
     backends = run["backends"]
-    assert set(backends) == {"pytorch fp32", "torchscript fp32", "onnxruntime fp32", "openvino fp32"}
+    reduced = data["reduced_arithmetic"]["openvino"]  # OpenVINO's own reduced precision on this CPU, if any
+    # timed unless its self-test failed (these random weights can move the boxes beyond its tolerance)
+    also = {f"openvino {reduced} arithmetic"} - set(run["refused"]) if reduced else set()
+    assert set(run["refused"]) <= {f"openvino {reduced} arithmetic"}
+    assert set(backends) == {"pytorch fp32", "torchscript fp32", "onnxruntime fp32", "openvino fp32"} | also
     assert backends["pytorch fp32"]["speedup_vs_eager"] == 1.0 and "parity" not in backends["pytorch fp32"]
     check_parity(backends, ("torchscript fp32", "onnxruntime fp32", "openvino fp32"))
     for label in ("torchscript fp32", "onnxruntime fp32", "openvino fp32"):
@@ -76,7 +80,7 @@ def test_exported_with_export_model_against_eager(tmp_path):
             2 * model["macs"]["macs"] / res["latency"]["p50_ms"] * 1e3 / 1e9, rel=1e-2
         )
         assert res["weights"] == model["weights"]
-    assert set(run["tracker"]) == {"onnxruntime fp32", "openvino fp32"}
+    assert set(run["tracker"]) == {"onnxruntime fp32", "openvino fp32"} | also
     items = {i["name"]: i for i in data["targets"]["items"]}
     assert items["speedup_vs_eager"]["met"] is None  # only 1 thread was run
 

@@ -1,13 +1,11 @@
 """Why `--opencv` refuses int8 and fp16 (cgtrack_deploy.export.formats, OPENCV_REDUCED_PRECISION),
 measured with OpenCV 5.1:
-cv2.TrackerVit cannot load the fp16 graph, and it runs the QDQ int8 graph with arithmetic of its own, so its boxes
-leave onnxruntime's on the same file, where the fp32 file agrees within OpenCV's integer rounding
-(tests/test_export_opencv.py). If a newer OpenCV does better, this test fails: lift the refusal and test the
-tracker on that precision instead."""
+cv2.TrackerVit can run neither the fp16 graph (its Resize layer) nor the QDQ int8 graph (its int8 pool layer, which
+the shrink attention's query subsampling is), where the fp32 file agrees with onnxruntime within OpenCV's integer
+rounding (tests/test_export_opencv.py). If a newer OpenCV does better, this test fails: lift the refusal and test
+the tracker on that precision instead."""
 
 from __future__ import annotations
-
-import math
 
 import cv2
 import pytest
@@ -17,8 +15,7 @@ pytest.importorskip("torch")
 
 from cgtrack_deploy.export import calibration
 from cgtrack_deploy.export.formats import OPENCV_REDUCED_PRECISION
-from cgtrack_deploy.export.precision_gate import FollowingTracker
-from cgtrack_deploy.runtimes.ort_network import OrtNetwork, read_onnx_contract
+from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
 from cgtrack_deploy.synthetic import make_clip
 from helpers.export_models import decisive_model
 
@@ -60,15 +57,7 @@ def test_trackervit_cannot_run_the_reduced_graphs_as_onnxruntime_does(tmp_path):
         and "ninputs == 1 || ninputs == 2" in OPENCV_REDUCED_PRECISION["fp16"]
     )
 
-    # int8: both trackers start every frame from OpenCV's box, so each frame compares one step on the same crop
-    cv_tracker = trackervit(int8, frames[0], init)
-    ours = FollowingTracker(OrtNetwork(int8, threads=1))
-    ours.initialize(frames[0], init)
-    previous, apart = init, 0
-    for frame in frames[1:]:
-        ok, cv_box = cv_tracker.update(frame)
-        assert ok
-        box, _ = ours.track_from(previous, frame)
-        apart += max(abs(math.floor(a) - b) for a, b in zip(box, cv_box)) > 1
-        previous = cv_box
-    assert apart >= (len(frames) - 1) // 3, f"only {apart} of {len(frames) - 1} frames differ: lift the refusal"
+    with pytest.raises(cv2.error) as err:
+        trackervit(int8, frames[0], init).update(frames[1])
+    assert "inptype == CV_8SC1 || inptype == CV_8UC1" in str(err.value)
+    assert "inptype == CV_8SC1 || inptype == CV_8UC1" in OPENCV_REDUCED_PRECISION["int8"]

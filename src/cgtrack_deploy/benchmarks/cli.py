@@ -20,7 +20,12 @@ RUNTIME_ALIASES = {"onnx": "onnxruntime", "torch": "pytorch", "eager": "pytorch"
 DEFAULT_BACKENDS = "pytorch,torchscript,onnxruntime,openvino,ncnn"
 
 
-def default_backends(models) -> Tuple[str, Dict[str, str]]:
+def default_backends(models) -> str:
+    """The default runtimes that are installed here (default_choice)."""
+    return default_choice(models)[0]
+
+
+def default_choice(models) -> Tuple[str, Dict[str, str]]:
     """The default runtimes that are installed here, and why the others are left out. Without --model, every one
     (the bench exports a file for each; ncnn's export needs pnnx); with given files, those that read one of them,
     and the PyTorch reference."""
@@ -123,7 +128,7 @@ def check_outputs(json_path, markdown_path, inputs) -> None:
     "--model",
     "models",
     multiple=True,
-    type=click.Path(exists=True),
+    type=click.Path(),
     help="An exported model to benchmark (an .onnx file or an ncnn model folder); repeat for its siblings (each "
     "is labelled by its runtime and its contract's precision). Without --model the bench exports the variant "
     "itself.",
@@ -234,7 +239,7 @@ def command(
         variants = list(VARIANTS) if variant.lower() == "all" else _names(variant, list(VARIANTS), "--variant")
     skipped: Dict[str, str] = {}
     if backends is None:
-        backends, skipped = default_backends(models)
+        backends, skipped = default_choice(models)
         if not backends:
             raise click.BadParameter(
                 "no runtime that reads these files is installed: " + "; ".join(f"{k}: {v}" for k, v in skipped.items()),

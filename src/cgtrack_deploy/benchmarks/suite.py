@@ -178,7 +178,7 @@ def prepare_models(settings: SuiteSettings, variant: Optional[str], tmp: str, lo
     paths = (
         [os.path.abspath(p) for p in settings.models]
         if exported is None
-        else [exported["onnx"][p] for p in settings.precisions] + ([exported["ncnn"]] if exported["ncnn"] else [])
+        else [exported["onnx"][p] for p in settings.precisions] + ([exported["ncnn"]] if exported.get("ncnn") else [])
     )
     kinds = [file_kind(p) for p in paths]
     contracts = [model_contract(p) for p in paths]
@@ -202,8 +202,8 @@ def prepare_models(settings: SuiteSettings, variant: Optional[str], tmp: str, lo
     for path, kind, contract in zip(paths, kinds, contracts):
         if (kind, contract.precision) in by_precision:
             raise BenchmarkError(
-                f"--model {by_precision[kind, contract.precision]} and {path} are both {kind} "
-                f"{contract.precision}: give one file per format and precision"
+                f"--model {by_precision[kind, contract.precision]} and {path} are both {contract.precision} "
+                f"{kind} files: give one file per format and precision"
             )
         by_precision[kind, contract.precision] = path
     files = [ModelFile(k, p, c.precision) for p, k, c in zip(paths, kinds, contracts)]
@@ -298,6 +298,8 @@ def backend_gate(models: dict, backend: Backend) -> dict:
     """Whether the backend passed its gate (arithmetic.gate_status), from its file's contract as it is now."""
     if backend.file.kind == "checkpoint":
         return {"passed": None, "by": "the PyTorch reference"}
+    if backend.file.kind == "torchscript":  # fp32 only; its contract is read by torch, which this process has not
+        return {"passed": True, "by": "fp32 arithmetic on an fp32 file"}
     contract = models["contracts"][backend.file.path]
     return gate_status(contract, backend.runtime, backend.arithmetic or "fp32")
 

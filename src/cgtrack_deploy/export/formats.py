@@ -56,9 +56,8 @@ FORMATS = {
 OPSETS = range(14, 21)  # HardSwish needs 14; the legacy exporter writes up to 20
 # Measured with OpenCV 5.1 (tests/test_precision_opencv.py).
 OPENCV_REDUCED_PRECISION = {
-    "int8": "cv2.TrackerVit (OpenCV 5.1) runs a QDQ int8 graph with int8 arithmetic of its own: its boxes leave "
-    "onnxruntime's on the same file by a feature cell on about half the frames, so the accuracy gate, "
-    "measured with onnxruntime, would not hold there",
+    "int8": "cv2.TrackerVit (OpenCV 5.1) cannot run the QDQ int8 graph: its int8 pool layer (the shrink attention's "
+    "query subsampling) fails with 'Assertion failed: inptype == CV_8SC1 || inptype == CV_8UC1'",
     "fp16": "cv2.TrackerVit (OpenCV 5.1) cannot run the fp16 graph: its Resize layer fails with "
     "'Assertion failed: ninputs == 1 || ninputs == 2 || ninputs >= 4'",
 }

@@ -29,11 +29,13 @@ class Runtime:
     target: str  # "module:Class" of the Network implementation
     reads: Tuple[str, ...]  # model-file kinds (file_kind)
     install: str  # what provides it
-    package: str  # the module it imports, to tell whether it is installed without importing it
+    package: Optional[str] = None  # the module it imports, to tell whether it is installed without importing it
     arithmetic: bool = False  # takes an `arithmetic` policy (cgtrack_deploy.arithmetic) for fp32 files
 
     def installed(self) -> bool:
-        return importlib.util.find_spec(self.package) is not None
+        """Whether its package can be imported here (a row that names none is taken as installed: opening it
+        says otherwise)."""
+        return self.package is None or importlib.util.find_spec(self.package) is not None
 
     def reduced_arithmetic(self) -> Optional[str]:
         """The reduced arithmetic this runtime computes an fp32 file in on this CPU by its own choice, or None

@@ -76,7 +76,7 @@ print(", ".join([f"python {sys.version.split()[0]}", f"opencv {cv2.__version__}"
         --backends onnxruntime --threads 1 --runs 2 --warmup 0 --parity-inputs 1 --tracker-frames 2 --gemm-size 512 \
         --quiet --json "$CHECK/bench-$label.json" >/dev/null
     "${run[@]}" "$python" "$CHECK/scripts/bench_check.py" "$CHECK/bench-$label.json" /proc/cpuinfo \
-        "$(.venv/bin/python -c 'from cgtrack_deploy.benchmarks.environment import describe_cpu
+        "$(.venv/bin/python -c 'from cgtrack_deploy.measure.environment import describe_cpu
 print(describe_cpu()["model"])')" no
 }
 

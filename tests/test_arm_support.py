@@ -3,8 +3,8 @@ part numbers of /proc/cpuinfo, the emulation label, and the stated message of an
 
 import pytest
 
-from cgtrack_deploy.benchmarks import environment
 from cgtrack_deploy.errors import ModelFileError
+from cgtrack_deploy.measure import environment
 from cgtrack_deploy.runtimes import ort_network
 
 # the shape of an RK3588's /proc/cpuinfo: four Cortex-A55 then four Cortex-A76

@@ -14,11 +14,13 @@ import textwrap
 import numpy as np
 import pytest
 
-from cgtrack_deploy.benchmarks import environment, gemm_peak, ort_profile, parity, processes, report, targets, timing
+from cgtrack_deploy.benchmarks import gemm_peak, ort_profile, parity, report, targets
+from cgtrack_deploy.benchmarks.backends import Backend, ModelFile, make_crops, network_inputs, open_backend
 from cgtrack_deploy.benchmarks.suite import backends_for
-from cgtrack_deploy.benchmarks.timing import round_sizes
 from cgtrack_deploy.config import get_variant
 from cgtrack_deploy.errors import BenchmarkError
+from cgtrack_deploy.measure import environment, processes, timing
+from cgtrack_deploy.measure.timing import round_sizes
 
 
 # --- latency statistics and timing loop ------------------------------------------------------------------
@@ -99,10 +101,10 @@ def test_crops_follow_the_contract_sizes():
     from cgtrack_deploy.metadata import ModelContract
 
     contract = ModelContract.for_variant(get_variant("t"), opset=17)
-    crops = timing.make_crops(3, contract, seed=1)
+    crops = make_crops(3, contract, seed=1)
     assert crops["template"].shape == (contract.template_size, contract.template_size, 3)
     assert crops["search"].shape == (3, contract.search_size, contract.search_size, 3)
-    inputs = timing.network_inputs(crops, contract)
+    inputs = network_inputs(crops, contract)
     assert len(inputs) == 3 and inputs[0][1].shape == (1, 3, contract.search_size, contract.search_size)
     assert inputs[0][1].dtype == np.float32
 
@@ -359,7 +361,7 @@ def test_worker_error_is_one_line_naming_the_worker(tmp_path):
 def test_worker_refuses_a_pool_library_loaded_before_its_threads_were_set():
     script = textwrap.dedent("""
         import numpy
-        from cgtrack_deploy.benchmarks import processes
+        from cgtrack_deploy.measure import processes
         processes._start_worker(1)
         try:
             processes._call(len, ((),))
@@ -448,11 +450,11 @@ def test_open_backend_self_tests_exported_files_but_not_the_checkpoint_reference
 
     path, model = exported_t_onnx
     checkpoint = save_checkpoint(model, str(tmp_path / "t.pth"))
-    crops = timing.make_crops(1, read_onnx_contract(str(path)))
-    reference = timing.ModelFile("checkpoint", checkpoint, "fp32", options={"variant": "t"})
-    opened = timing.open_backend(timing.Backend("pytorch", reference), 1, crops)
+    crops = make_crops(1, read_onnx_contract(str(path)))
+    reference = ModelFile("checkpoint", checkpoint, "fp32", options={"variant": "t"})
+    opened = open_backend(Backend("pytorch", reference), 1, crops)
     assert "refused" not in opened and opened["outputs"]["score"].shape[0] == 1
-    exported = timing.open_backend(timing.Backend("onnxruntime", timing.ModelFile("onnx", str(path), "fp32")), 1, crops)
+    exported = open_backend(Backend("onnxruntime", ModelFile("onnx", str(path), "fp32")), 1, crops)
     assert "refused" not in exported
     np.testing.assert_allclose(exported["outputs"]["score"], opened["outputs"]["score"], atol=1e-4)
 
@@ -460,9 +462,9 @@ def test_open_backend_self_tests_exported_files_but_not_the_checkpoint_reference
 # --- backends: every runtime with every file it reads ---------------------------------------------------
 def test_backends_pair_runtimes_with_the_files_they_read():
     files = [
-        timing.ModelFile("onnx", "/m/t_fp32.onnx", "fp32"),
-        timing.ModelFile("onnx", "/m/t_int8.onnx", "int8"),
-        timing.ModelFile("checkpoint", None, "fp32", weights={"variant": "t"}),
+        ModelFile("onnx", "/m/t_fp32.onnx", "fp32"),
+        ModelFile("onnx", "/m/t_int8.onnx", "int8"),
+        ModelFile("checkpoint", None, "fp32", weights={"variant": "t"}),
     ]
     backends = backends_for(["pytorch", "onnxruntime", "openvino"], files, given=True)
     assert [b.label for b in backends] == [

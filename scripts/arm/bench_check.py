@@ -12,7 +12,7 @@ import json
 import sys
 
 from cgtrack_deploy.arithmetic import gate_record
-from cgtrack_deploy.benchmarks.environment import cpu_features, parse_cpuinfo
+from cgtrack_deploy.measure.environment import cpu_features, parse_cpuinfo
 from cgtrack_deploy.runtimes import file_kind, get_runtime, open_network
 from cgtrack_deploy.runtimes.registry import model_contract
 

@@ -42,7 +42,7 @@ def run_gate(
 ) -> Dict[str, Any]:
     """The verdict of `runtime` computing the file at `path` in `arithmetic` on this CPU, against the same runtime
     in fp32. InputError if the runtime would not compute that arithmetic here."""
-    from .benchmarks.environment import describe_cpu
+    from .measure.environment import describe_cpu
 
     candidate = open_network(path, runtime=runtime, threads=threads, arithmetic=arithmetic)
     described = candidate.describe()

@@ -31,7 +31,7 @@ def default_choice(models) -> Tuple[str, Dict[str, str]]:
     and the PyTorch reference."""
     from cgtrack_deploy.runtimes import file_kind, get_runtime  # imports numpy: not at module level (see above)
 
-    from .timing import REFERENCE_RUNTIME
+    from .backends import REFERENCE_RUNTIME
 
     kinds = {file_kind(m) for m in models}
     chosen, skipped = [], {}

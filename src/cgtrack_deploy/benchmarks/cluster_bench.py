@@ -28,8 +28,8 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 from cgtrack_deploy.atomic import write_json_atomic, write_text_atomic
-from cgtrack_deploy.benchmarks.environment import cpu_busy_seconds, describe_cpu, load_average
 from cgtrack_deploy.benchmarks.report import CHECKOUT, RESULTS_DIR
+from cgtrack_deploy.measure.environment import cpu_busy_seconds, describe_cpu, load_average
 
 LASOT_SEQUENCES = 280
 LASOT_FRAMES = 685_000  # about; the test set's 280 sequences

@@ -13,8 +13,8 @@ from __future__ import annotations
 from importlib import resources
 from typing import Callable, Dict
 
-from .processes import run_once
-from .timing import time_calls
+from cgtrack_deploy.measure.processes import run_once
+from cgtrack_deploy.measure.timing import time_calls
 
 GEMM_LIBRARIES = ("numpy", "torch", "onnxruntime")
 MIN_GEMM_N = 512  # below this a matmul is too short for the thread pool to reach its throughput

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..atomic import check_output_path, write_json_atomic, write_text_atomic
 from ..errors import CGTrackError
-from .environment import OtherLoad, collect_environment, load_average
+from ..measure.environment import OtherLoad, collect_environment, load_average
 from .live_streams import (
     RtspServer,
     UdpMpegTsSender,

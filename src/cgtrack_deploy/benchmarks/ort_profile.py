@@ -19,7 +19,7 @@ from typing import Dict
 import numpy as np
 
 from ..errors import InputError
-from .timing import network_inputs
+from .backends import network_inputs
 
 
 def parse_trace(path: str, last_runs: int) -> dict:

@@ -79,9 +79,9 @@ def sizes(files: Dict[str, str]) -> Dict:
 
 
 def timing(files: Dict[str, str], rounds: int) -> Dict:
-    from cgtrack_deploy.benchmarks.environment import load_average
     from cgtrack_deploy.export.interleaved_timing import median_ms
     from cgtrack_deploy.export.validate import image_samples
+    from cgtrack_deploy.measure.environment import load_average
     from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
 
     contract = read_onnx_contract(next(iter(files.values())))
@@ -256,7 +256,7 @@ def file_info(path: str) -> Dict:
 @click.option("--output", type=click.Path(dir_okay=False), default=str(RESULTS_DIR / "precision.md"), show_default=True)
 def command(models, clips, frames, rounds, skip_timing, skip_accuracy, style_clips, notes, output):
     """Accuracy and speed of fp32, int8 and fp16 files of one model, side by side."""
-    from cgtrack_deploy.benchmarks.environment import describe_cpu
+    from cgtrack_deploy.measure.environment import describe_cpu
 
     files = {}
     for item in models:

@@ -35,7 +35,7 @@ from cgtrack_deploy.reacquire import DEFAULT_POLICY, LOST, ReacquirePolicy, appe
 from cgtrack_deploy.synthetic_exits import ABSENT_BELOW, FPS, KINDS, RETURNED_AT, ExitClip, exit_clips
 from cgtrack_deploy.tracker import Tracker
 
-from .environment import describe_cpu, load_average
+from ..measure.environment import describe_cpu, load_average
 from .report import RESULTS_DIR
 
 PROG = "python -m cgtrack_deploy.benchmarks.reacquire_report"

@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
-from .environment import BF16_ARITHMETIC, FP16_ARITHMETIC, INT8_DOT_PRODUCT
-from .processes import THREAD_ENV_VARS
+from cgtrack_deploy.measure.environment import BF16_ARITHMETIC, FP16_ARITHMETIC, INT8_DOT_PRODUCT
+from cgtrack_deploy.measure.processes import THREAD_ENV_VARS
+
+from .backends import REFERENCE_RUNTIME
 from .targets import fastest_line
-from .timing import REFERENCE_RUNTIME
 
 # The report scripts run from a source checkout (an editable install): its root, and where the reports go.
 CHECKOUT = Path(__file__).resolve().parents[3]

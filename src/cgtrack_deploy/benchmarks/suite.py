@@ -19,27 +19,19 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 from cgtrack_deploy.arithmetic import gate_status
 from cgtrack_deploy.atomic import size_of
 from cgtrack_deploy.errors import BenchmarkError, MetadataError
+from cgtrack_deploy.measure.environment import OtherLoad, collect_environment, load_average
+from cgtrack_deploy.measure.processes import peak_rss_mb, run_once, worker
+from cgtrack_deploy.measure.timing import round_sizes, summarize, time_in_rounds
 from cgtrack_deploy.metadata import PRECISIONS, file_sha256
 from cgtrack_deploy.runtimes import file_kind, get_runtime
 from cgtrack_deploy.runtimes.registry import model_contract
 
-from .environment import OtherLoad, collect_environment, load_average
+from .backends import REFERENCE_RUNTIME, Backend, ModelFile, make_crops, open_backend
 from .gemm_peak import MIN_GEMM_N, measure_gemm_peak
 from .ort_profile import profile_onnx
 from .parity import compare_outputs
-from .processes import peak_rss_mb, run_once, worker
 from .reference import export_files
 from .targets import evaluate_targets, fastest_passing
-from .timing import (
-    REFERENCE_RUNTIME,
-    Backend,
-    ModelFile,
-    make_crops,
-    open_backend,
-    round_sizes,
-    summarize,
-    time_in_rounds,
-)
 from .tracker_fps import tracker_fps
 
 PROFILE_RUNS = 50
@@ -321,7 +313,7 @@ def time_interleaved(
     settings: SuiteSettings, backends: List[Backend], contract, threads: int, runs: int, crops, log: Log
 ) -> Tuple[Dict[str, dict], Dict[str, str]]:
     """Every backend in its own worker process, timed in rounds (A's batch, then B's, ...) so that load from other
-    processes on a shared machine falls on all alike (timing.time_in_rounds: a backend's first batch follows its
+    processes on a shared machine falls on all alike (measure.timing.time_in_rounds: a backend's first batch follows its
     full warm-up, later ones a short re-warm).
 
     Returns the timed backends' results and, by label, why a backend was refused (its file's self-test fails

@@ -7,7 +7,7 @@ from __future__ import annotations
 import time
 
 from ..errors import InputError
-from .timing import summarize
+from ..measure.timing import summarize
 
 WARMUP_FRAMES = 5
 

@@ -107,7 +107,7 @@ def study(
 def command(fp32, int8, pairs, clips_per_style, frames):
     """Held-out-style box IoU of int8 files calibrated in several ways."""
     from cgtrack_deploy.atomic import atomic_output
-    from cgtrack_deploy.benchmarks.environment import describe_cpu, load_average
+    from cgtrack_deploy.measure.environment import describe_cpu, load_average
     from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
 
     nodes = list(read_onnx_contract(int8).precision_details.get("fp32_nodes") or [])

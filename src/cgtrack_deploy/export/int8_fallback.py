@@ -20,6 +20,7 @@ import numpy as np
 from cgtrack_deploy import processing
 from cgtrack_deploy.errors import InputError
 from cgtrack_deploy.evaluation.metrics import iou
+from cgtrack_deploy.measure.environment import cpu_summary, load_average
 from cgtrack_deploy.metadata import ModelContract
 from cgtrack_deploy.runtimes.ort_network import OrtNetwork, make_session, session_options
 
@@ -211,8 +212,6 @@ def quantise_gated(
 def speed_costs(fp32_path: Path, files: List[Path], feed, blocks: List[Dict], rounds: int) -> Dict:
     """Median latency of fp32, every round's file, interleaved; each fp32 block's cost as the ratio of the round
     that kept it in fp32 to the round before."""
-    from cgtrack_deploy.benchmarks.environment import load_average
-
     labels = {"fp32": fp32_path, **{f"round{k}": path for k, path in enumerate(files)}}
     load_before = load_average()
     ms = interleaved_timing.median_ms(labels, feed, rounds=rounds, threads=TIMING_THREADS)
@@ -234,5 +233,5 @@ def speed_costs(fp32_path: Path, files: List[Path], feed, blocks: List[Dict], ro
         "by_threads_ms": by_threads,
         "speedup_by_threads": {t: v["fp32"] / v["int8"] for t, v in by_threads.items()},
         "load_average": [load_before, load_average()],
-        "cpu": interleaved_timing.cpu_summary(),
+        "cpu": cpu_summary(),
     }

@@ -15,8 +15,8 @@ from typing import Dict, Mapping
 
 import numpy as np
 
-from cgtrack_deploy.benchmarks.processes import Worker, worker
-from cgtrack_deploy.benchmarks.timing import hold, time_in_rounds
+from cgtrack_deploy.measure.processes import Worker, worker
+from cgtrack_deploy.measure.timing import hold, time_in_rounds
 
 WARMUP_CALLS = 2
 TIMING_BATCHES = 5  # interleaved rounds the timed calls of each file are split into
@@ -43,11 +43,3 @@ def _hold_session(path: str, threads: int, feed: Dict[str, np.ndarray]) -> None:
 
     session = make_session(path, session_options(threads), path)
     hold(session.run, [(None, feed)])
-
-
-def cpu_summary() -> Dict[str, object]:
-    """The CPU the times were taken on and its features that decide int8 and fp16 speed."""
-    from cgtrack_deploy.benchmarks.environment import describe_cpu
-
-    cpu = describe_cpu()
-    return {"model": cpu["model"], **{k: cpu["features"][k] for k in ("isa", "int8_dot_product", "fp16_arithmetic")}}

@@ -13,6 +13,7 @@ from typing import Any, Callable, Dict, List, Optional
 
 import onnxruntime
 
+from cgtrack_deploy.measure.environment import cpu_summary, describe_cpu, load_average
 from cgtrack_deploy.metadata import ModelContract
 
 from . import calibration, compact_storage, interleaved_timing
@@ -31,8 +32,6 @@ TIMING_ROUNDS = 15
 
 def measure_cost(fp32_file: Path, reduced_file: Path, feed: Dict, label: str) -> Dict:
     """Median latency of the fp32 and the reduced file at one thread, interleaved; the ratio and the load."""
-    from cgtrack_deploy.benchmarks.environment import load_average
-
     load = load_average()
     ms = interleaved_timing.median_ms({"fp32": fp32_file, label: reduced_file}, feed, rounds=TIMING_ROUNDS, threads=1)
     return {
@@ -40,7 +39,7 @@ def measure_cost(fp32_file: Path, reduced_file: Path, feed: Dict, label: str) ->
         "median_ms": ms,
         "vs_fp32": ms[label] / ms["fp32"],
         "load_average": [load, load_average()],
-        "cpu": interleaved_timing.cpu_summary(),
+        "cpu": cpu_summary(),
     }
 
 
@@ -180,7 +179,6 @@ def arithmetic_gate_step(
     fp16 arithmetic; the verdict goes into `contract`. Returns what the export summary says of it."""
     from cgtrack_deploy.arithmetic import GATES_KEY, gate_key
     from cgtrack_deploy.arithmetic_gate import run_gate
-    from cgtrack_deploy.benchmarks.environment import describe_cpu
     from cgtrack_deploy.runtimes.ncnn_network import cpu_has_fp16_arithmetic
 
     key = gate_key("ncnn", "fp16")

@@ -194,6 +194,12 @@ def describe_cpu(cpuinfo_path: str = "/proc/cpuinfo") -> dict:
     }
 
 
+def cpu_summary() -> Dict[str, object]:
+    """The CPU the times were taken on and its features that decide int8 and fp16 speed."""
+    cpu = describe_cpu()
+    return {"model": cpu["model"], **{k: cpu["features"][k] for k in ("isa", "int8_dot_product", "fp16_arithmetic")}}
+
+
 def library_versions(names=LIBRARIES) -> Dict[str, Optional[str]]:
     versions: Dict[str, Optional[str]] = {}
     for name in names:

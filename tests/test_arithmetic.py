@@ -1,4 +1,4 @@
-"""Reduced arithmetic (cgtrack_deploy.arithmetic, arithmetic_gate): which arithmetic a runtime computes an fp32
+"""Reduced arithmetic (cgtrack_deploy.arithmetic, gate.arithmetic): which arithmetic a runtime computes an fp32
 file with under each policy, the gate that allows a reduced one and its record in the file (ONNX metadata or an
 ncnn folder's cgtrack.json) that leaves the graph and weights alone, OpenVINO's policies on this CPU, and the
 self-test's tolerance for a network computing in a reduced arithmetic."""
@@ -17,8 +17,8 @@ import pytest
 
 from cgtrack_deploy import onnx_file
 from cgtrack_deploy.arithmetic import GATES_KEY, POLICIES, Choice, check_policy, choose, gate_key, gate_record
-from cgtrack_deploy.arithmetic_gate import record_gate, run_gate
 from cgtrack_deploy.errors import InputError, ModelFileError, SelfTestError
+from cgtrack_deploy.gate.arithmetic import record_gate, run_gate
 from cgtrack_deploy.metadata import KEY_PREFIX
 from cgtrack_deploy.runtimes import open_network
 from cgtrack_deploy.runtimes.ort_network import read_onnx_contract

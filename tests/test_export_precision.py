@@ -21,7 +21,7 @@ from cgtrack_deploy import selftest
 from cgtrack_deploy.errors import ValidationError
 from cgtrack_deploy.export.cli import main as export_main
 from cgtrack_deploy.export.formats import FORMATS, default_output_name
-from cgtrack_deploy.export.precision_gate import GateThresholds
+from cgtrack_deploy.gate.tracking import GateThresholds
 from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
 from cgtrack_deploy.synthetic import make_clip
 from cgtrack_deploy.synthetic_styles import CALIBRATION_STYLES

@@ -14,11 +14,11 @@ pytest.importorskip("onnx")
 from cgtrack_deploy.config import get_variant
 from cgtrack_deploy.errors import SourceError
 from cgtrack_deploy.export import calibration
+from cgtrack_deploy.gate.held_out import HELD_OUT_SEED
 from cgtrack_deploy.metadata import ModelContract
 from cgtrack_deploy.runtimes.ort_network import OrtNetwork
 from cgtrack_deploy.synthetic import synthetic_clip
 from cgtrack_deploy.tracker import Tracker
-from cgtrack_deploy.training.synthetic_source import HELD_OUT_SEED
 from helpers.eval_datasets import per_sequence_folders, write_boxes
 from helpers.red_model import build_red_detector
 

@@ -20,10 +20,11 @@ from onnx import helper, numpy_helper
 
 from cgtrack_deploy.config import get_variant
 from cgtrack_deploy.evaluation.metrics import iou
-from cgtrack_deploy.export import calibration, precision_gate
+from cgtrack_deploy.export import calibration
 from cgtrack_deploy.export.int8_fallback import Int8Settings, quantise_gated, split_blocks
 from cgtrack_deploy.export.onnx_export import embed
-from cgtrack_deploy.export.precision_gate import ClipRun, GateSet, GateThresholds, compare
+from cgtrack_deploy.gate import tracking
+from cgtrack_deploy.gate.tracking import ClipRun, GateSet, GateThresholds, compare
 from cgtrack_deploy.metadata import ModelContract
 from cgtrack_deploy.runtimes.ort_network import OrtNetwork
 from cgtrack_deploy.sequence import Sequence
@@ -79,7 +80,7 @@ def fragile(tmp_path_factory):
 
 def test_the_fp32_graph_tracks_and_the_spike_cancels(fragile):
     path, network, _, _ = fragile
-    runs = precision_gate.track_clips(Tracker(network), red_clips())
+    runs = tracking.track_clips(Tracker(network), red_clips())
     overlap = np.concatenate([iou(r.boxes, r.gt) for r in runs])
     assert overlap.mean() > 0.8
 
@@ -157,8 +158,8 @@ def test_following_tracker_cuts_the_reference_trackers_crops(fragile):
     """The same network, started each frame from its own reference run's boxes, repeats that run exactly."""
     _, network, _, _ = fragile
     clips = red_clips(1, 12)
-    reference = precision_gate.track_clips(Tracker(network), clips)
-    followed = precision_gate.follow_clips(network, clips, reference)
+    reference = tracking.track_clips(Tracker(network), clips)
+    followed = tracking.follow_clips(network, clips, reference)
     assert np.array_equal(followed[0].boxes, reference[0].boxes)
     assert np.array_equal(reference[0].starts[1:], reference[0].boxes[:-1])
 
@@ -187,14 +188,14 @@ def test_without_ground_truth_the_same_state_figures_decide():
     ref = [run(gt.copy(), 0.9, np.full_like(gt, np.nan))]
     figures = compare(ref, ref, ref, GateThresholds(), ground_truth=False)
     assert figures["passed"] and figures["auc"] is None and figures["auc_change"] is None
-    assert "no ground truth, no AUC" in precision_gate.format_figures(figures)
+    assert "no ground truth, no AUC" in tracking.format_figures(figures)
 
 
 def test_gate_sets_both_decide(fragile):
     """The same clips as a second, footage set: the red detector passes on both; a failure there is named."""
     _, network, _, _ = fragile
     sets = [GateSet(name, red_clips(1, 8)).track_reference(network) for name in ("synthetic", "your footage")]
-    figures = precision_gate.gate_sets_run(network, sets, GateThresholds())
+    figures = tracking.gate_sets_run(network, sets, GateThresholds())
     assert figures["passed"] and figures["user"]["set"] == "your footage" and figures["user"]["iou_mean"] == 1.0
-    failing = precision_gate.gate_sets_run(network, sets, GateThresholds(min_mean_iou=1.01))
+    failing = tracking.gate_sets_run(network, sets, GateThresholds(min_mean_iou=1.01))
     assert not failing["passed"] and any(f.startswith("your footage: box IoU") for f in failing["failures"])

@@ -13,7 +13,8 @@ import pytest
 
 onnx = pytest.importorskip("onnx")
 
-from cgtrack_deploy.export.precision_gate import GateThresholds, follow_clips, gate_clips, track_clips
+from cgtrack_deploy.gate.held_out import gate_clips
+from cgtrack_deploy.gate.tracking import GateThresholds, follow_clips, track_clips
 from cgtrack_deploy.runtimes.ort_network import read_onnx_contract
 from cgtrack_deploy.tracker import Tracker
 from helpers.int8_graph import int8_nodes

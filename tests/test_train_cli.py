@@ -8,7 +8,7 @@ import pytest
 pytestmark = pytest.mark.torch
 pytest.importorskip("torch")
 
-from cgtrack_deploy.training.synthetic_source import HELD_OUT_SEED
+from cgtrack_deploy.gate.held_out import HELD_OUT_SEED
 from helpers.training import restore_torch_threads, run_train  # noqa: F401 (an autouse fixture)
 
 TINY = [

@@ -3,7 +3,7 @@
 Free-running files (fp32 and the red-blob model) must give this host's boxes within BOX_PX on every frame;
 models stepped from the host's state, an IoU of at least MIN_IOU with the host's box on every step, except where
 the runtime computed an fp32 file in a reduced arithmetic (ncnn fp16, OpenVINO f16): there the precision gate's
-thresholds hold (GATE_MEAN_IOU, GATE_P5_IOU; cgtrack_deploy.export.precision_gate.GateThresholds), against this
+thresholds hold (GATE_MEAN_IOU, GATE_P5_IOU; cgtrack_deploy.gate.tracking.GateThresholds), against this
 host's fp32 boxes. Prints one line per model with the numbers and exits 1 naming what failed.
 
 Usage: python compare.py HOST.json OTHER.json LABEL   (OTHER: the host's pairs or a subset of them)

@@ -4,7 +4,7 @@ ncnn (fp16 storage and arithmetic) and OpenVINO (f16, bf16 inference precision) 
 reduced arithmetic on CPUs that have it. That is a property of the runtime on a CPU, not of the file, and its
 accuracy is not the fp32 tolerances': so a runtime uses it by default ("auto") only when the file carries a passed
 gate for that runtime and arithmetic, the same held-out gate as an int8 file's (docs/precision.md, The gate),
-measured on a CPU that really computes it (cgtrack_deploy.arithmetic_gate). Otherwise it computes fp32 and says
+measured on a CPU that really computes it (cgtrack_deploy.gate.arithmetic). Otherwise it computes fp32 and says
 why in describe().
 
 The gates live in the contract, `precision_details["arithmetic_gates"]["<runtime> <arithmetic>"]`, a field the

@@ -3,9 +3,9 @@
     python -m cgtrack_deploy.benchmarks.precision_report --model fp32=cgtrack_t.onnx --model int8=cgtrack_t_int8.onnx \
         --model fp16=cgtrack_t_fp16.onnx [--skip-timing | --skip-accuracy]
 
-Accuracy: each file's tracker on the held-out synthetic clips (training.evaluate.held_out_clips, seeds 1,000,000
+Accuracy: each file's tracker on the held-out synthetic clips (gate.held_out.held_out_clips, seeds 1,000,000
 up; 20 x 100 frames by default): success AUC and mean IoU against the ground truth, and box IoU against the fp32
-file's tracker as the export's gate measures it (cgtrack_deploy.export.precision_gate): from the fp32 tracker's box each
+file's tracker as the export's gate measures it (cgtrack_deploy.gate.tracking): from the fp32 tracker's box each
 frame (same crops), and free-running (each tracker following its own boxes). Timing: network p50 of every file at
 1 and 2 threads, interleaved in one run (call i of every file, then call i + 1), so other load falls on all alike; it
 needs a quiet machine to mean anything absolute. Each part is written into results/precision.json and the Markdown
@@ -36,10 +36,10 @@ STYLE_SEED_OFFSET = 500_000  # the held-out styles' measurement clips: not the g
 def accuracy(files: Dict[str, str], clips: int, frames: int, styles: bool = False) -> Dict:
     """On the training style's held-out clips, or (styles) on `clips` clips of every held-out style."""
     from cgtrack_deploy.evaluation.metrics import iou
-    from cgtrack_deploy.export.precision_gate import follow_clips, success_auc_points, track_clips
+    from cgtrack_deploy.gate.held_out import held_out_clips
+    from cgtrack_deploy.gate.tracking import follow_clips, success_auc_points, track_clips
     from cgtrack_deploy.synthetic_styles import HELD_OUT_STYLES, held_out_style_clips
     from cgtrack_deploy.tracker import Tracker
-    from cgtrack_deploy.training.evaluate import held_out_clips
 
     if "fp32" not in files:
         raise click.BadParameter(

@@ -266,7 +266,7 @@ def probe_runtimes(names: List[str]) -> Dict[str, Optional[str]]:
 def record_gates(settings: SuiteSettings, models: dict, backends: List[Backend], log: Log) -> None:
     """--gate: measure the gate of every reduced arithmetic among `backends` on this CPU (each in a worker process)
     and record it in its file; the contracts are read again afterwards."""
-    from cgtrack_deploy.arithmetic_gate import gate_and_record
+    from cgtrack_deploy.gate.arithmetic import gate_and_record
 
     threads = max(settings.threads)
     for backend in backends:

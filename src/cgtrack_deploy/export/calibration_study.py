@@ -38,8 +38,8 @@ CONFIGS = (
 
 def style_figures(network, clips, reference) -> Dict[str, Dict]:
     from cgtrack_deploy.evaluation.metrics import iou
-
-    from .precision_gate import clip_style, follow_clips
+    from cgtrack_deploy.gate.held_out import clip_style
+    from cgtrack_deploy.gate.tracking import follow_clips
 
     followed = follow_clips(network, clips, reference)
     by_style: Dict[str, List[np.ndarray]] = {}
@@ -56,14 +56,14 @@ def study(
     fp32: Path, fallback_nodes: List[str], pairs: int, clips_per_style: int, frames: int, log, save=lambda _: None
 ) -> Dict:
     """The figures of every (source, method) in CONFIGS; `save` gets the result so far after every row."""
+    from cgtrack_deploy.gate.held_out import held_out_clips
+    from cgtrack_deploy.gate.tracking import track_clips
     from cgtrack_deploy.runtimes.ort_network import OrtNetwork
     from cgtrack_deploy.synthetic_styles import held_out_style_clips
     from cgtrack_deploy.tracker import Tracker
-    from cgtrack_deploy.training.evaluate import held_out_clips
 
     from . import calibration
     from .onnx_export import embed
-    from .precision_gate import track_clips
     from .quantize import Quantiser, QuantOptions
 
     network = OrtNetwork(fp32, threads=2)

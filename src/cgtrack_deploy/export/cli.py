@@ -169,7 +169,8 @@ def command(
         print_counts()
         return
     variant_name = get_variant(variant).name
-    from .precision_gate import GateThresholds
+    from cgtrack_deploy.gate.tracking import GateThresholds
+
     from .settings import ExportSettings
 
     settings = ExportSettings(

@@ -20,12 +20,12 @@ import numpy as np
 from cgtrack_deploy import processing
 from cgtrack_deploy.errors import InputError
 from cgtrack_deploy.evaluation.metrics import iou
+from cgtrack_deploy.gate.tracking import GateSet, GateThresholds, format_figures, gate_sets_run
 from cgtrack_deploy.measure.environment import cpu_summary, load_average
 from cgtrack_deploy.metadata import ModelContract
 from cgtrack_deploy.runtimes.ort_network import OrtNetwork, make_session, session_options
 
 from . import interleaved_timing
-from .precision_gate import GateSet, GateThresholds, format_figures, gate_sets_run
 from .quantize import Quantiser, QuantOptions
 
 GATE_THREADS = 2

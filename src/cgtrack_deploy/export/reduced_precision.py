@@ -13,12 +13,13 @@ from typing import Any, Callable, Dict, List, Optional
 
 import onnxruntime
 
+from cgtrack_deploy.gate.held_out import gate_clips
+from cgtrack_deploy.gate.tracking import GateSet, format_figures
 from cgtrack_deploy.measure.environment import cpu_summary, describe_cpu, load_average
 from cgtrack_deploy.metadata import ModelContract
 
 from . import calibration, compact_storage, interleaved_timing
 from .int8_fallback import Int8Result, Int8Settings, quantise_gated
-from .precision_gate import GateSet, format_figures, gate_clips
 from .quantize import Quantiser
 from .user_gate import user_gate_set
 
@@ -175,10 +176,10 @@ def speed_sentence(precision: str, speed: Dict) -> str:
 def arithmetic_gate_step(
     folder: Path, contract: ModelContract, gate: bool, threads: int, log: Callable[[str], None]
 ) -> Dict:
-    """An ncnn export's fp16 gate (cgtrack_deploy.arithmetic_gate), measured here when this CPU computes ncnn's
+    """An ncnn export's fp16 gate (cgtrack_deploy.gate.arithmetic), measured here when this CPU computes ncnn's
     fp16 arithmetic; the verdict goes into `contract`. Returns what the export summary says of it."""
     from cgtrack_deploy.arithmetic import GATES_KEY, gate_key
-    from cgtrack_deploy.arithmetic_gate import run_gate
+    from cgtrack_deploy.gate.arithmetic import run_gate
     from cgtrack_deploy.runtimes.ncnn_network import cpu_has_fp16_arithmetic
 
     key = gate_key("ncnn", "fp16")

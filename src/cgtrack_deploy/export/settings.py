@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 from typing import Optional, Tuple
 
 from cgtrack_deploy.errors import InputError
+from cgtrack_deploy.gate.tracking import GateThresholds
 
 from . import reduced_precision
 from .calibration import CalibrationSource, parse_source
 from .formats import ExportFormat, check_export_args, default_output_name
 from .int8_fallback import DEFAULT_FALLBACK_BLOCKS, Int8Settings
-from .precision_gate import GateThresholds
 from .quantize import QuantOptions
 
 

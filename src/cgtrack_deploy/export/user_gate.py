@@ -16,11 +16,11 @@ from typing import Iterator, List, Optional, Tuple, Union
 import numpy as np
 
 from cgtrack_deploy.errors import SourceError
+from cgtrack_deploy.gate.tracking import GateSet
 from cgtrack_deploy.sequence import Sequence
 from cgtrack_deploy.tracker import Tracker
 
 from . import calibration
-from .precision_gate import GateSet
 
 
 class SequenceClip:

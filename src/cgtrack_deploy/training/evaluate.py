@@ -1,30 +1,15 @@
 """Tracking quality on held-out synthetic clips: mean IoU and success AUC, PyTorch and ONNX trackers, and how
-closely the two agree. The clips use seeds from synthetic_source.HELD_OUT_SEED up, never used for training."""
+closely the two agree. The clips (cgtrack_deploy.gate.held_out) use seeds from HELD_OUT_SEED up, never used for
+training."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Dict, List, Optional, Union
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
-from cgtrack_deploy.evaluation.metrics import auc, iou, success_curve
-from cgtrack_deploy.synthetic import synthetic_clip
-
-from .synthetic_source import HELD_OUT_SEED
-
-
-@dataclass
-class ClipResult:
-    seed: Union[int, str]  # a synthetic clip's seed, or a footage clip's name
-    boxes: np.ndarray  # (N - 1) x 4, frames 1.. (frame 0 is the init frame)
-    gt: np.ndarray
-
-
-def held_out_clips(n_clips: int, n_frames: int, first: int = 0):
-    return [
-        (HELD_OUT_SEED + first + k, synthetic_clip(n_frames, seed=HELD_OUT_SEED + first + k)) for k in range(n_clips)
-    ]
+from cgtrack_deploy.evaluation.metrics import iou
+from cgtrack_deploy.gate.held_out import ClipResult, held_out_clips, quality
 
 
 def run_tracker(tracker, clips) -> List[ClipResult]:
@@ -34,17 +19,6 @@ def run_tracker(tracker, clips) -> List[ClipResult]:
         boxes = [tracker.track(clip.frame(t))[0] for t in range(1, len(clip))]
         results.append(ClipResult(seed, np.asarray(boxes, dtype=np.float64), clip.gt[1:]))
     return results
-
-
-def quality(results: List[ClipResult]) -> Dict[str, float]:
-    """Mean IoU over all frames and clips; success AUC as OPE (clips weighted equally)."""
-    per_clip_iou = [iou(r.boxes, r.gt) for r in results]
-    curves = np.stack([success_curve(v) for v in per_clip_iou])
-    return {
-        "mean_iou": float(np.mean(np.concatenate(per_clip_iou))),
-        "success_auc": auc(curves.mean(axis=0)),
-        "clip_mean_iou_min": float(min(v.mean() for v in per_clip_iou)),
-    }
 
 
 def agreement(a: List[ClipResult], b: List[ClipResult]) -> Dict[str, float]:

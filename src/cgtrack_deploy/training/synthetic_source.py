@@ -5,13 +5,11 @@ from __future__ import annotations
 
 from typing import List
 
+from cgtrack_deploy.gate.held_out import HELD_OUT_SEED
 from cgtrack_deploy.sequence import Sequence
 from cgtrack_deploy.synthetic import synthetic_clip
 
 from .errors import TrainingConfigError
-
-# Seeds at and above this are reserved for held-out evaluation clips; training clips must stay below.
-HELD_OUT_SEED = 1_000_000
 
 
 def synthetic_sequences(n_clips: int, n_frames: int = 60, seed: int = 0, **clip_options) -> List[Sequence]:

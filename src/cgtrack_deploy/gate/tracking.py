@@ -12,26 +12,24 @@ trackers follow slightly different, equally good paths (measured: an fp16 file w
 - Free-running: each tracker follows its own boxes from the init box, as a user runs it; the success AUC of each
   against the ground truth says whether the precision changes how well it tracks. Their box IoU is reported too.
 
-Two sets of clips, each judged on its own and both deciding: synthetic held-out clips (gate_clips: the training
-style from training.synthetic_source.HELD_OUT_SEED up, and the held-out styles of cgtrack_deploy.synthetic_styles
-from HELD_OUT_STYLE_SEED up, which calibration never uses), and the user's footage when there is some
+Two sets of clips, each judged on its own and both deciding: synthetic held-out clips (held_out.gate_clips: the
+training style from held_out.HELD_OUT_SEED up, and the held-out styles of cgtrack_deploy.synthetic_styles from
+HELD_OUT_STYLE_SEED up, which calibration never uses), and the user's footage when there is some
 (cgtrack_deploy.export.user_gate). Footage without ground truth (a video and an init box) has no success AUC: the fp32
 tracker's boxes are the reference there, and the same-state figures decide.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field
 from typing import Dict, List, Sequence, Union
 
 import numpy as np
 
-from cgtrack_deploy.errors import InputError
 from cgtrack_deploy.evaluation.metrics import centres, distance, iou
-from cgtrack_deploy.synthetic_styles import HELD_OUT_STYLES, StyledClip, held_out_style_clips
 from cgtrack_deploy.tracker import Tracker
-from cgtrack_deploy.training.evaluate import ClipResult, held_out_clips, quality
+
+from .held_out import ClipResult, quality
 
 
 @dataclass(frozen=True)
@@ -76,20 +74,6 @@ class GateSet:
     def track_reference(self, fp32_network) -> "GateSet":
         self.reference = track_clips(Tracker(fp32_network), self.clips)
         return self
-
-
-def gate_clips(n_clips: int, n_frames: int):
-    """The synthetic clips the gate tracks, [(seed, clip)]: clip k in the training style (held-out seeds) for
-    even k, in the held-out styles in turn (HELD_OUT_STYLE_SEED up) for odd k."""
-    if n_clips < 1 or n_frames < 2:
-        raise InputError(f"gate clips {n_clips} x {n_frames} frames: need at least 1 clip of 2 frames")
-    base = held_out_clips((n_clips + 1) // 2, n_frames)
-    styled = held_out_style_clips(math.ceil(n_clips / 2 / len(HELD_OUT_STYLES)), n_frames)
-    return [base[k // 2] if k % 2 == 0 else styled[k // 2] for k in range(n_clips)]
-
-
-def clip_style(clip) -> str:
-    return clip.style.name if isinstance(clip, StyledClip) else "base"
 
 
 def _run(seed, clip, steps, starts) -> ClipRun:

@@ -17,14 +17,16 @@ import json
 import os
 from typing import Any, Callable, Dict
 
-from . import ncnn_file, onnx_file
-from .arithmetic import GATES_KEY, gate_key
-from .atomic import write_json_atomic
-from .errors import InputError, NetworkOutputError
-from .export.precision_gate import GateSet, GateThresholds, format_figures, gate_clips, gate_sets_run
-from .metadata import KEY_PREFIX, ModelContract
-from .runtimes import file_kind, open_network
-from .runtimes.registry import model_contract
+from .. import ncnn_file, onnx_file
+from ..arithmetic import GATES_KEY, gate_key
+from ..atomic import write_json_atomic
+from ..errors import InputError, NetworkOutputError
+from ..measure.environment import describe_cpu
+from ..metadata import KEY_PREFIX, ModelContract
+from ..runtimes import file_kind, open_network
+from ..runtimes.registry import model_contract
+from .held_out import gate_clips
+from .tracking import GateSet, GateThresholds, format_figures, gate_sets_run
 
 DEFAULT_CLIPS, DEFAULT_FRAMES = 12, 40  # as an int8 export's gate (ExportSettings.gate_clips, gate_frames)
 SUMMARY = ("clips", "frames", "iou_mean", "iou_p5", "drift_px_p95", "score_error_max", "auc", "auc_fp32")
@@ -42,8 +44,6 @@ def run_gate(
 ) -> Dict[str, Any]:
     """The verdict of `runtime` computing the file at `path` in `arithmetic` on this CPU, against the same runtime
     in fp32. InputError if the runtime would not compute that arithmetic here."""
-    from .measure.environment import describe_cpu
-
     candidate = open_network(path, runtime=runtime, threads=threads, arithmetic=arithmetic)
     described = candidate.describe()
     if candidate.arithmetic != arithmetic:  # type: ignore[attr-defined]

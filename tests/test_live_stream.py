@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from cgtrack_deploy.benchmarks import live_streams as streams
+from cgtrack_deploy.benchmarks.studies import live_streams as streams
 from cgtrack_deploy.errors import SourceError
 from cgtrack_deploy.live import LiveTracker
 from cgtrack_deploy.track_cli import main as track_main

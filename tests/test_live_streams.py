@@ -1,4 +1,4 @@
-"""The loopback camera stand-ins (cgtrack_deploy.benchmarks.live_streams)
+"""The loopback camera stand-ins (cgtrack_deploy.benchmarks.studies.live_streams)
 are what the live tests and benchmark say they are:
 stamps that survive H.264, an ffmpeg UDP MPEG-TS sender and a gst-rtsp-server camera that deliver the stamped
 frames, in order, at about the clip's rate, and that stop and restart on demand."""
@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from cgtrack_deploy.benchmarks import live_streams as ls
+from cgtrack_deploy.benchmarks.studies import live_streams as ls
 
 FPS = 30
 N_FRAMES = 90  # 3 s: the streaming tests see the clip loop
@@ -171,7 +171,7 @@ def test_rtsp_server_serves_decodable_frames_and_restarts(clip, rtsp_ready, monk
 
 
 def test_live_bench_judges_the_issue_targets_from_records():
-    from cgtrack_deploy.benchmarks import live_bench as lb
+    from cgtrack_deploy.benchmarks.studies import live_bench as lb
 
     def rows(seconds, latency, network, step=2):
         """A record every `step` source frames of a 30 fps source (so `step - 1` dropped each time)."""

@@ -1,4 +1,5 @@
-"""cgtrack_deploy.benchmarks.precision_report: accuracy and timing measured in separate runs end up in one table."""
+"""cgtrack_deploy.benchmarks.studies.precision_report: accuracy and timing measured in separate runs end up in one
+table."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 pytestmark = pytest.mark.torch
 pytest.importorskip("onnx")
 
-from cgtrack_deploy.benchmarks.precision_report import main
+from cgtrack_deploy.benchmarks.studies.precision_report import main
 from helpers.cli import run_cli
 from helpers.red_model import build_red_detector
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
 from cgtrack_deploy.measure.environment import BF16_ARITHMETIC, FP16_ARITHMETIC, INT8_DOT_PRODUCT
@@ -10,10 +9,6 @@ from cgtrack_deploy.measure.processes import THREAD_ENV_VARS
 
 from .backends import REFERENCE_RUNTIME
 from .targets import fastest_line
-
-# The report scripts run from a source checkout (an editable install): its root, and where the reports go.
-CHECKOUT = Path(__file__).resolve().parents[3]
-RESULTS_DIR = CHECKOUT / "benchmarks" / "results"
 
 LATENCY_HEADERS = [
     "variant",

@@ -409,8 +409,8 @@ def _video_pes_starts(datagram: bytes) -> int:
 
 
 class RtspServer(_Stream):
-    """cgtrack_deploy.benchmarks.rtsp_server (gst-rtsp-server under /usr/bin/python3) serving a clip in a loop at
-    rtsp://127.0.0.1:port/path; shared media, so every client sees the same live stream.
+    """cgtrack_deploy.benchmarks.studies.rtsp_server (gst-rtsp-server under /usr/bin/python3) serving a clip in a
+    loop at rtsp://127.0.0.1:port/path; shared media, so every client sees the same live stream.
 
     The server sends frame k at started_at + k / fps on a fixed schedule, whether or not a client is
     connected (its stamp is k mod n_frames). start() returns once the server accepts connections.

@@ -7,7 +7,7 @@ as root from the repository). Per set-up: sequences per minute, the tracker's ti
 a run (connect, pre-run check, first workers) and the overhead per task (from a run of many two-frame
 sequences). Then a projection for LaSOT's test set on N nodes from the measured time per frame.
 
-    python -m cgtrack_deploy.benchmarks.cluster_bench --model cgtrack_t.onnx [--sequences 8] [--frames 60]
+    python -m cgtrack_deploy.benchmarks.studies.cluster_bench --model cgtrack_t.onnx [--sequences 8] [--frames 60]
 
 Writes benchmarks/results/cluster.json and cluster.md. The machine-wide load is recorded with every run: on a
 shared machine the figures move with it.
@@ -28,8 +28,9 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 from cgtrack_deploy.atomic import write_json_atomic, write_text_atomic
-from cgtrack_deploy.benchmarks.report import CHECKOUT, RESULTS_DIR
 from cgtrack_deploy.measure.environment import cpu_busy_seconds, describe_cpu, load_average
+
+from .paths import CHECKOUT, RESULTS_DIR
 
 LASOT_SEQUENCES = 280
 LASOT_FRAMES = 685_000  # about; the test set's 280 sequences

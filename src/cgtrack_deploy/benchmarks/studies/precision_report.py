@@ -1,7 +1,7 @@
 """benchmarks/results/precision.md: fp32 vs int8 vs fp16 files of one model, accuracy and speed side by side.
 
-    python -m cgtrack_deploy.benchmarks.precision_report --model fp32=cgtrack_t.onnx --model int8=cgtrack_t_int8.onnx \
-        --model fp16=cgtrack_t_fp16.onnx [--skip-timing | --skip-accuracy]
+    python -m cgtrack_deploy.benchmarks.studies.precision_report --model fp32=cgtrack_t.onnx \
+        --model int8=cgtrack_t_int8.onnx --model fp16=cgtrack_t_fp16.onnx [--skip-timing | --skip-accuracy]
 
 Accuracy: each file's tracker on the held-out synthetic clips (gate.held_out.held_out_clips, seeds 1,000,000
 up; 20 x 100 frames by default): success AUC and mean IoU against the ground truth, and box IoU against the fp32
@@ -24,8 +24,9 @@ import click
 import numpy as np
 
 from cgtrack_deploy.atomic import atomic_output
-from cgtrack_deploy.benchmarks.report import RESULTS_DIR
 from cgtrack_deploy.cli_support import run_command
+
+from .paths import RESULTS_DIR
 
 PROG = "precision_report"
 
@@ -191,7 +192,7 @@ def study_section(study) -> List[str]:
     styles = sorted({k for r in study["rows"] for k in r["styles"]} - {"all"})
     lines = [
         "",
-        "## Which calibration choices move the p5 (cgtrack_deploy.export.calibration_study)",
+        "## Which calibration choices move the p5 (cgtrack_deploy.benchmarks.studies.calibration_study)",
         "",
         f"Each row quantises the fp32 file afresh ({study['pairs']} calibration pairs); 'fallback nodes fp32' keeps "
         f"the {len(study['fallback_nodes'])} nodes the gated file keeps in fp32. Same-state box IoU against fp32, "
@@ -267,7 +268,7 @@ def command(models, clips, frames, rounds, skip_timing, skip_accuracy, style_cli
     json_path = Path(output).with_suffix(".json")
     data = json.loads(json_path.read_text()) if json_path.is_file() else {}
     command = (
-        "python -m cgtrack_deploy.benchmarks.precision_report "
+        "python -m cgtrack_deploy.benchmarks.studies.precision_report "
         + " ".join(f"--model {label}={path}" for label, path in files.items())
         + f" --clips {clips} --frames {frames} --rounds {rounds} --styles {style_clips}"
     )
@@ -293,7 +294,7 @@ def command(models, clips, frames, rounds, skip_timing, skip_accuracy, style_cli
 
 
 def main(argv: Optional[List[str]] = None):
-    run_command(command, "python -m cgtrack_deploy.benchmarks.precision_report", argv)
+    run_command(command, "python -m cgtrack_deploy.benchmarks.studies.precision_report", argv)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """benchmarks/results/reacquire.md: the lost / re-acquire policy (cgtrack_deploy.reacquire), calibrated on one
 set of held-out exit clips and measured on another (docs/reacquire.md).
 
-    python -m cgtrack_deploy.benchmarks.reacquire_report --model cgtrack_t_trained.onnx --threads 1
+    python -m cgtrack_deploy.benchmarks.studies.reacquire_report --model cgtrack_t_trained.onnx --threads 1
 
 Clips: synthetic_exits.exit_clips (exit / occlusion / distractor in turn). Seeds 3,000,000 up calibrate, 3,100,000
 up measure; training uses seeds below 1,000,000 and the held-out checks 1,000,000 up, so the three never meet.
@@ -31,14 +31,14 @@ from cgtrack_deploy.atomic import check_output_path, write_json_atomic, write_te
 from cgtrack_deploy.cli_support import run_command
 from cgtrack_deploy.evaluation.metrics import auc, iou, sequence_curves, success_curve
 from cgtrack_deploy.evaluation.protocols import Frames, get_protocol
+from cgtrack_deploy.measure.environment import describe_cpu, load_average
 from cgtrack_deploy.reacquire import DEFAULT_POLICY, LOST, ReacquirePolicy, appearance, similarity
 from cgtrack_deploy.synthetic_exits import ABSENT_BELOW, FPS, KINDS, RETURNED_AT, ExitClip, exit_clips
 from cgtrack_deploy.tracker import Tracker
 
-from ..measure.environment import describe_cpu, load_average
-from .report import RESULTS_DIR
+from .paths import RESULTS_DIR
 
-PROG = "python -m cgtrack_deploy.benchmarks.reacquire_report"
+PROG = "python -m cgtrack_deploy.benchmarks.studies.reacquire_report"
 CALIBRATION_SEED, MEASURE_SEED = 3_000_000, 3_100_000
 SCORE_STEP = SIMILARITY_STEP = 0.05
 SCORE_GRID = np.round(np.arange(0.30, 0.76, SCORE_STEP), 2)

@@ -6,7 +6,7 @@ score command does under each protocol: read the annotations, read the results, 
 curves, build the overall, per-attribute and per-sequence tables. Plots are timed separately (matplotlib
 start-up dominates them).
 
-    python -m cgtrack_deploy.benchmarks.eval_speed [--trackers 1] [--repeat 3] [--plots]
+    python -m cgtrack_deploy.benchmarks.studies.eval_speed [--trackers 1] [--repeat 3] [--plots]
 """
 
 from __future__ import annotations

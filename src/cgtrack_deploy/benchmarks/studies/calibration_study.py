@@ -1,7 +1,7 @@
 """Which calibration choices move the int8 file's same-state box IoU (its 5th percentile above all) on clip styles
 that calibration never saw: a measurement for docs/precision.md, not part of an export.
 
-    python -m cgtrack_deploy.export.calibration_study --fp32 cgtrack_t.onnx --int8 cgtrack_t_int8.onnx
+    python -m cgtrack_deploy.benchmarks.studies.calibration_study --fp32 cgtrack_t.onnx --int8 cgtrack_t_int8.onnx
 
 For each (calibration source, method), the fp32 file is quantised twice with onnxruntime's tooling: every
 candidate node in int8, and with the nodes the given int8 file keeps in fp32 (its gate's fallback) also in fp32.
@@ -22,8 +22,9 @@ from typing import Dict, List
 import click
 import numpy as np
 
-from cgtrack_deploy.benchmarks.report import RESULTS_DIR
 from cgtrack_deploy.cli_support import run_command
+
+from .paths import RESULTS_DIR
 
 RESULTS_JSON = RESULTS_DIR / "precision.json"
 
@@ -56,15 +57,14 @@ def study(
     fp32: Path, fallback_nodes: List[str], pairs: int, clips_per_style: int, frames: int, log, save=lambda _: None
 ) -> Dict:
     """The figures of every (source, method) in CONFIGS; `save` gets the result so far after every row."""
+    from cgtrack_deploy.export import calibration
+    from cgtrack_deploy.export.onnx_export import embed
+    from cgtrack_deploy.export.quantize import Quantiser, QuantOptions
     from cgtrack_deploy.gate.held_out import held_out_clips
     from cgtrack_deploy.gate.tracking import track_clips
     from cgtrack_deploy.runtimes.ort_network import OrtNetwork
     from cgtrack_deploy.synthetic_styles import held_out_style_clips
     from cgtrack_deploy.tracker import Tracker
-
-    from . import calibration
-    from .onnx_export import embed
-    from .quantize import Quantiser, QuantOptions
 
     network = OrtNetwork(fp32, threads=2)
     contract = copy.deepcopy(network.contract)
@@ -123,7 +123,7 @@ def command(fp32, int8, pairs, clips_per_style, frames):
 
 
 def main(argv=None):
-    run_command(command, "python -m cgtrack_deploy.export.calibration_study", argv)
+    run_command(command, "python -m cgtrack_deploy.benchmarks.studies.calibration_study", argv)
 
 
 if __name__ == "__main__":

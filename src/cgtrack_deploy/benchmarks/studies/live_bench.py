@@ -1,7 +1,7 @@
 """Live benchmark: LiveTracker on real loopback streams (gst-rtsp-server RTSP, ffmpeg UDP MPEG-TS paced with -re),
 30 fps, once with the tracker faster than the camera (CGTrack-T, 2 threads) and once slower (CGTrack-B, 1 thread).
 
-    python -m cgtrack_deploy.benchmarks.live_bench --out benchmarks/results/live.md   # and live.json beside it
+    python -m cgtrack_deploy.benchmarks.studies.live_bench --out benchmarks/results/live.md   # and live.json beside it
 
 Each run warms up (open, the burst the decoder's probing buffered, initialisation), then measures for
 `--seconds`. The stamped clip tells which source frame each result was computed on, and the stand-in's send
@@ -23,9 +23,11 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from ..atomic import check_output_path, write_json_atomic, write_text_atomic
-from ..errors import CGTrackError
-from ..measure.environment import OtherLoad, collect_environment, load_average
+from cgtrack_deploy.atomic import check_output_path, write_json_atomic, write_text_atomic
+from cgtrack_deploy.benchmarks.report import machine_line, markdown_table
+from cgtrack_deploy.errors import CGTrackError
+from cgtrack_deploy.measure.environment import OtherLoad, collect_environment, load_average
+
 from .live_streams import (
     RtspServer,
     UdpMpegTsSender,
@@ -35,7 +37,6 @@ from .live_streams import (
     read_stamp,
     write_stamped_clip,
 )
-from .report import machine_line, markdown_table
 
 FPS = 30
 CLIP_FRAMES = 300  # a 10 s loop: a frame's stamp is unambiguous while it is younger than that
@@ -63,7 +64,7 @@ def export_model(variant: str, folder: Path) -> Path:
 
 def capture_options() -> Dict[str, str]:
     """The FFmpeg options LiveTracker opens each kind of stream with (its defaults, as the runs use them)."""
-    from ..live import parse_source
+    from cgtrack_deploy.live import parse_source
 
     examples = {"rtsp": "rtsp://127.0.0.1:8554/cam", "udp": "udp://127.0.0.1:5600"}
     return {k: "|".join(f"{o};{v}" for o, v in parse_source(url).ffmpeg_options.items()) for k, url in examples.items()}
@@ -76,7 +77,7 @@ def _cpu_seconds() -> float:
 
 def run_case(stream, model: Path, threads: int, gt: np.ndarray, warmup_s: float, seconds: float) -> dict:
     """Track `stream` for warmup_s + seconds; the rows of the measured window and the run's events."""
-    from ..live import LiveTracker
+    from cgtrack_deploy.live import LiveTracker
 
     live = LiveTracker(stream.url, str(model), threads=threads)
     rows: List[dict] = []
@@ -265,7 +266,8 @@ def format_markdown(report: dict) -> str:
     lines = [
         "# Live benchmark: LiveTracker on loopback streams",
         "",
-        f"`python -m cgtrack_deploy.benchmarks.live_bench`, {env['time_utc']}, wall time {report['wall_time_s']} s.",
+        f"`python -m cgtrack_deploy.benchmarks.studies.live_bench`, {env['time_utc']}, "
+        f"wall time {report['wall_time_s']} s.",
         "",
         f"- CPU: {machine_line(report)} ({env['cpu']['logical_cpus']} logical CPUs, {env['cpus_usable']} usable)",
         f"- Load average (1/5/15 min) at start: {_loadavg(env['load_average_start'])}, at end: "

@@ -93,3 +93,8 @@ def read_labels(
 def format_rows(rows: Iterable[Iterable[float]], fmt: str = "{:.4f}") -> str:
     """Box rows as the text of a box file (comma-separated, one row per line)."""
     return "".join(",".join(fmt.format(float(v)) for v in row) + "\n" for row in rows)
+
+
+def box_line(box, score: float) -> str:
+    """One line of a tracker's box file (cgtrack-track --output): x,y,w,h,score."""
+    return ",".join(f"{v:.4f}" for v in (*box, score))

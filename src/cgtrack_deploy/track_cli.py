@@ -7,17 +7,19 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Iterator, NamedTuple, Optional, Tuple
 
 import click
 
+from .annotations import box_line
 from .atomic import AtomicTextWriter, check_output_path, discard, write_json_atomic
 from .cli_support import arithmetic_option, run_command, runtime_options, warn, warn_if_oversubscribed
-from .errors import BoxError, FrameError, NetworkOutputError, OutputPathError, SourceError
+from .errors import BoxError, FrameError, NetworkOutputError, SourceError
 from .runtimes import runtime_names
 
 if TYPE_CHECKING:
     from .tracker import Tracker
+    from .video_io import FrameSource
 
 PROG = "cgtrack-track"
 
@@ -50,11 +52,7 @@ class RunSummary(NamedTuple):
     frames: int  # including the init frame
     lost_frames: int
     wall_s: float
-    source: object  # the FrameSource (its length, and why it ended early under --allow-short)
-
-
-def _format(values) -> str:
-    return ",".join(f"{v:.4f}" for v in values)
+    source: FrameSource  # its length, and why it ended early under --allow-short
 
 
 def short_record_path(output: Path) -> Path:
@@ -68,102 +66,117 @@ def run_tracking(
     video,
     frames,
     init_box,
-    output,
-    render,
-    threads,
-    channel_order,
-    force,
-    progress=True,
-    runtime=None,
-    self_test=True,
-    allow_short=False,
+    output=None,
+    render=None,
     jsonl=(),
-    **options,
-):
-    from tqdm import tqdm
-
-    from .live.loop import tracker_state
-    from .live.records import SCHEMA_VERSION, event_record, frame_record
-    from .live.sinks import Sinks
+    force=False,
+    progress=True,
+    allow_short=False,
+    **tracker_options,
+) -> RunSummary:
+    """Track `init_box` through a video file (or an image folder, `frames`): a box line per frame to `output`, the
+    frames with their box to `render`, a record per frame and event to each `jsonl` sink. `tracker_options` are
+    Tracker.from_file's (runtime, threads, channel_order, self_test, reacquire, the runtime's own)."""
     from .tracker import Tracker
-    from .video_io import AtomicVideoWriter, draw_box, list_frame_files, open_frames, open_video
+    from .video_io import check_outputs, list_frame_files, open_frames, open_video
 
     inputs = [model, video] if video else [model, frames, *list_frame_files(frames)]
-    output_path = check_output_path(output, force, inputs) if output else None
-    render_path = check_output_path(render, force, inputs) if render else None
-    record_path = short_record_path(output_path) if output_path else None
-    if record_path and (allow_short or os.path.lexists(record_path)):  # a stale record must not outlive its run
-        check_output_path(record_path, force, inputs)
-    else:
-        record_path = None
-    if output_path and render_path and output_path.resolve() == render_path.resolve():
-        raise OutputPathError(f"--output and --render are the same file {str(output_path)!r}")
-    if render_path:
-        AtomicVideoWriter.check(render_path)
+    output_path, render_path = check_outputs(output, render, force, inputs)
+    record_path = _checked_record_path(output_path, allow_short, force, inputs)
     source = open_video(video, allow_short) if video else open_frames(frames, allow_short)
-    tracker = Tracker.from_file(
-        model, runtime=runtime, threads=threads, channel_order=channel_order, self_test=self_test, **options
-    )
-
+    tracker = Tracker.from_file(model, **tracker_options)
     iterator = iter(source)
+    first = _initialize(tracker, source, iterator, init_box)
+    start = time.perf_counter()
+    n_frames, n_lost = _write_run(
+        tracker, source, iterator, first, init_box, str(model), jsonl, output_path, render_path, force, inputs, progress
+    )
+    wall = time.perf_counter() - start
+    if record_path is not None and output_path is not None:
+        _record_short_run(record_path, output_path, source, n_frames)
+    return RunSummary(tracker, n_frames, n_lost, wall, source)
+
+
+def _checked_record_path(output_path: Optional[Path], allow_short: bool, force: bool, inputs) -> Optional[Path]:
+    """Where a short run's record goes (--allow-short), checked like the other outputs; also a stale record of an
+    earlier run, which must not outlive its run. None when there is neither."""
+    record_path = short_record_path(output_path) if output_path else None
+    if record_path and (allow_short or os.path.lexists(record_path)):
+        check_output_path(record_path, force, inputs)
+        return record_path
+    return None
+
+
+def _initialize(tracker: Tracker, source, iterator: Iterator, init_box):
+    """The source's first frame, on which the tracker is initialised at `init_box`."""
     first = next(iterator, None)
     if first is None:
         raise SourceError(f"{source.name}: no frames could be read" + (f" ({source.short})" if source.short else ""))
     with _naming_frame(source, 0):
         tracker.initialize(first, init_box)
+    return first
+
+
+def _write_run(
+    tracker: Tracker, source, iterator, first, init_box, model, jsonl, output_path, render_path, force, inputs, progress
+) -> Tuple[int, int]:
+    """The outputs of a run over the frames after the first, with the init frame's own lines; returns the frames
+    (the init frame included) and how many of them were lost."""
+    from .live.records import SCHEMA_VERSION, event_record, frame_record
+    from .live.sinks import Sinks
+    from .video_io import AtomicVideoWriter, draw_box
+
     height, width = first.shape[:2]
-    fps_out = source.fps or 30.0
-    n_frames, n_lost = 1, 0
-    start = time.perf_counter()
     with contextlib.ExitStack() as outputs:
         # entered one by one, so a writer that fails to open removes the temp files opened before it
         log = outputs.enter_context(Sinks(jsonl, force, inputs))
-        log.write(event_record("start", time.time(), schema=SCHEMA_VERSION, source=source.name, model=str(model)))
+        log.write(event_record("start", time.time(), schema=SCHEMA_VERSION, source=source.name, model=model))
         log.write(event_record("track_start", time.time(), box=list(init_box), by="--init"))
         t_first = time.time()
         log.write(frame_record(0, t_first, t_first, 0, "tracking", init_box, 1.0, (width, height)))
         results = outputs.enter_context(AtomicTextWriter(output_path) if output_path else _NullWriter())
-        renderer = outputs.enter_context(
-            AtomicVideoWriter(render_path, fps_out, (width, height)) if render_path else _NullWriter()
+        renderer = (
+            outputs.enter_context(AtomicVideoWriter(render_path, source.fps or 30.0, (width, height)))
+            if render_path
+            else None
         )
-        results.write_line(_format(tuple(init_box) + (1.0,)))
-        if render_path:
+        results.write_line(box_line(init_box, 1.0))
+        if renderer is not None:
             renderer.write(draw_box(first, init_box, None))
-        bar = tqdm(
-            total=source.length, initial=1, unit="frame", disable=not progress, file=sys.stderr, dynamic_ncols=True
-        )
-        with bar:
-            for frame in iterator:
-                t_capture, network_before = time.time(), tracker.timings.network_s
-                with _naming_frame(source, n_frames):
-                    box, score = tracker.track(frame)
-                state = tracker_state(tracker)
-                log.write(
-                    frame_record(
-                        n_frames,
-                        t_capture,
-                        time.time(),
-                        0,
-                        state,
-                        box,
-                        score,
-                        (width, height),
-                        1e3 * (tracker.timings.network_s - network_before),
-                    )
-                )
-                n_frames += 1
-                n_lost += tracker.lost
-                results.write_line(_format(tuple(box) + (score,)))
-                if render_path:
-                    renderer.write(draw_box(frame, box, score, tracker.lost))
-                bar.update(1)
-                if n_frames % 10 == 0:
-                    bar.set_postfix(fps=f"{tracker.timings.frames / max(tracker.timings.total_s, 1e-9):.1f}")
+        n_frames, n_lost = _track_frames(tracker, source, iterator, (width, height), log, results, renderer, progress)
         log.write(event_record("stop", time.time(), reason="end of source", frames_processed=n_frames))
-    wall = time.perf_counter() - start
-    if record_path is not None and output_path is not None:
-        _record_short_run(record_path, output_path, source, n_frames)
-    return RunSummary(tracker, n_frames, n_lost, wall, source)
+    return n_frames, n_lost
+
+
+def _track_frames(tracker: Tracker, source, iterator, size, log, results, renderer, progress) -> Tuple[int, int]:
+    """Track every frame after the first (all of `size`, as the tracker checks): a record, a box line and a rendered
+    frame each, under a progress bar."""
+    from tqdm import tqdm
+
+    from .live.loop import tracker_state
+    from .live.records import frame_record
+    from .video_io import draw_box
+
+    n_frames, n_lost = 1, 0
+    bar = tqdm(total=source.length, initial=1, unit="frame", disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    with bar:
+        for frame in iterator:
+            t_capture, network_before = time.time(), tracker.timings.network_s
+            with _naming_frame(source, n_frames):
+                box, score = tracker.track(frame)
+            network_ms = 1e3 * (tracker.timings.network_s - network_before)
+            log.write(
+                frame_record(n_frames, t_capture, time.time(), 0, tracker_state(tracker), box, score, size, network_ms)
+            )
+            n_frames += 1
+            n_lost += tracker.lost
+            results.write_line(box_line(box, score))
+            if renderer is not None:
+                renderer.write(draw_box(frame, box, score, tracker.lost))
+            bar.update(1)
+            if n_frames % 10 == 0:
+                bar.set_postfix(fps=f"{tracker.timings.frames / max(tracker.timings.total_s, 1e-9):.1f}")
+    return n_frames, n_lost
 
 
 @contextlib.contextmanager
@@ -426,73 +439,57 @@ def command(
     if sum(x is not None for x in (video, frames, source)) != 1:
         raise click.UsageError("give exactly one of --video FILE, --frames DIR or --source SRC")
     warn_if_oversubscribed(PROG, threads)
-    options = runtime_options(arithmetic) if spinning is None else {"spinning": spinning, **runtime_options(arithmetic)}
-    if source is not None:
-        from .live.run import LinkOptions
-
-        live_command(
-            model,
-            source,
-            init_box,
-            jsonl,
-            output,
-            render,
-            force,
-            threads,
-            runtime,
-            channel_order,
-            not skip_self_test,
-            duration=duration,
-            max_frames=max_frames,
-            stall_timeout=stall_timeout,
-            reconnect_timeout=reconnect_timeout,
-            open_timeout=open_timeout,
-            rtsp_transport=rtsp_transport,
-            decode_threads=decode_threads,
-            links=LinkOptions(
-                preview=preview,
-                mavlink=mavlink,
-                mavlink_system_id=mavlink_sysid,
-                mavlink_component_id=mavlink_compid,
-                mavlink_key=mavlink_key,
-                mavlink_onboard=mavlink_onboard,
-                control=control,
-            ),
-            reacquire=True if reacquire is None else reacquire,
-            **options,
-        )
-        return
-    live_only = {
-        "--duration": duration,
-        "--max-frames": max_frames,
-        "--preview": preview,
-        "--mavlink": mavlink,
-        "--control": control,
+    opening = {
+        "runtime": runtime,
+        "threads": threads,
+        "channel_order": channel_order,
+        "self_test": not skip_self_test,
+        **({} if spinning is None else {"spinning": spinning}),
+        **runtime_options(arithmetic),
     }
+    outputs = {"output": output, "render": render, "jsonl": jsonl, "force": force}
+    if source is None:
+        refuse_live_options(duration=duration, max_frames=max_frames, preview=preview, mavlink=mavlink, control=control)
+        track_file(model, video, frames, init_box, outputs, opening, bool(reacquire), allow_short, progress=not quiet)
+        return
+    from .live.run import LinkOptions
+
+    links = LinkOptions(
+        preview=preview,
+        mavlink=mavlink,
+        mavlink_system_id=mavlink_sysid,
+        mavlink_component_id=mavlink_compid,
+        mavlink_key=mavlink_key,
+        mavlink_onboard=mavlink_onboard,
+        control=control,
+    )
+    capture = {
+        "duration": duration,
+        "max_frames": max_frames,
+        "stall_timeout": stall_timeout,
+        "reconnect_timeout": reconnect_timeout,
+        "open_timeout": open_timeout,
+        "rtsp_transport": rtsp_transport,
+        "decode_threads": decode_threads,
+    }
+    track_live(model, source, init_box, outputs, opening, capture, links, True if reacquire is None else reacquire)
+
+
+def refuse_live_options(**live_only) -> None:
+    """--video and --frames take none of the options that only a live source has."""
     for name, value in live_only.items():
         if value is not None:
-            raise click.UsageError(f"{name} needs --source (it has no meaning for --video/--frames)")
+            flag = "--" + name.replace("_", "-")
+            raise click.UsageError(f"{flag} needs --source (it has no meaning for --video/--frames)")
+
+
+def track_file(model, video, frames, init_box, outputs, opening, reacquire, allow_short, progress) -> None:
+    """--video / --frames: track the whole source, then say what was tracked and how fast."""
     if init_box is None:
         raise click.UsageError("--init x,y,w,h is required with --video/--frames")
-    if reacquire:
-        options["reacquire"] = True
-    run = run_tracking(
-        model,
-        video,
-        frames,
-        init_box,
-        output,
-        render,
-        threads,
-        channel_order,
-        force,
-        progress=not quiet,
-        runtime=runtime,
-        self_test=not skip_self_test,
-        allow_short=allow_short,
-        jsonl=jsonl,
-        **options,
-    )
+    options = {**opening, "reacquire": True} if reacquire else opening
+    run = run_tracking(model, video, frames, init_box, **outputs, progress=progress, allow_short=allow_short, **options)
+    output = outputs["output"]
     if run.source.short:
         where = f"; recorded in {short_record_path(Path(output))}" if output else ""
         warn(
@@ -506,44 +503,25 @@ def command(
             f"{video}: the container states no frame count, so a truncated file cannot be told from a "
             f"whole one; {run.frames} frames were read",
         )
-    for line in summary_lines(run, output, render):
+    for line in summary_lines(run, output, outputs["render"]):
         click.echo(line, err=True)
 
 
-def live_command(
-    model,
-    source,
-    init_box,
-    jsonl,
-    output,
-    render,
-    force,
-    threads,
-    runtime,
-    channel_order,
-    self_test,
-    *,
-    links,
-    **live_options,
-):
+def track_live(model, source, init_box, outputs, opening, capture, links, reacquire) -> None:
+    """--source: the live loop until it ends (docs/live.md), then its summary."""
     from .live.run import run_live
 
     summary = run_live(
         model,
         source,
         init_box,
-        jsonl=jsonl,
-        output=output,
-        render=render,
+        **outputs,
         links=links,
-        force=force,
         warn=lambda message: warn(PROG, message),
         note=lambda message: click.echo(f"{PROG}: {message}", err=True),
-        threads=threads,
-        runtime=runtime,
-        channel_order=channel_order,
-        self_test=self_test,
-        **live_options,
+        reacquire=reacquire,
+        **capture,
+        **opening,
     )
     for line in summary.lines():
         click.echo(line, err=True)

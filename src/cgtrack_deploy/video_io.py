@@ -12,12 +12,13 @@ from __future__ import annotations
 import os
 import re
 from abc import ABC, abstractmethod
-from typing import Iterator, List, Optional, Tuple
+from pathlib import Path
+from typing import Iterator, List, Optional, Sequence, Tuple
 
 import cv2
 import numpy as np
 
-from .atomic import discard, publish, temp_path_for
+from .atomic import check_output_path, discard, publish, temp_path_for
 from .errors import FrameError, OutputPathError, SourceError
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
@@ -286,6 +287,18 @@ class AtomicVideoWriter:
             self.close()
         else:
             self.abort()
+
+
+def check_outputs(output, render, force: bool, inputs: Sequence) -> Tuple[Optional[Path], Optional[Path]]:
+    """The box file (--output) and rendered video (--render) of a tracking run, refused before any slow work: each
+    as atomic.check_output_path refuses it, the two the same file, or a video OpenCV cannot write there."""
+    output_path = check_output_path(output, force, inputs) if output else None
+    render_path = check_output_path(render, force, inputs) if render else None
+    if output_path and render_path and output_path.resolve() == render_path.resolve():
+        raise OutputPathError(f"--output and --render are the same file {str(output_path)!r}")
+    if render_path:
+        AtomicVideoWriter.check(render_path)
+    return output_path, render_path
 
 
 def draw_box(frame: np.ndarray, box, score: Optional[float], lost: bool = False) -> np.ndarray:

@@ -18,9 +18,9 @@ from typing import Callable, List, NoReturn, Optional, Sequence
 
 import numpy as np
 
-from ..atomic import AtomicTextWriter, check_output_path
+from ..annotations import box_line
+from ..atomic import AtomicTextWriter
 from ..cli_support import Terminated
-from ..errors import OutputPathError
 from .records import Record, is_event
 from .sinks import Sinks
 from .sources import parse_source
@@ -67,10 +67,6 @@ class LiveSummary:
         return lines
 
 
-def _box_line(box, score) -> str:
-    return ",".join(f"{v:.4f}" for v in (*box, score))
-
-
 def run_live(
     model,
     source: str,
@@ -88,18 +84,13 @@ def run_live(
     **live_options,
 ) -> LiveSummary:
     quiet_decoder_logs()
-    from ..video_io import AtomicVideoWriter, draw_box
+    from ..video_io import AtomicVideoWriter, check_outputs, draw_box
     from .loop import LiveTracker
 
     links = links or LinkOptions()
     spec = parse_source(source, rtsp_transport, decode_threads)
     inputs = [model] + ([spec.target] if spec.kind == "file" else [])
-    output_path = check_output_path(output, force, inputs) if output else None
-    render_path = check_output_path(render, force, inputs) if render else None
-    if output_path and render_path and output_path.resolve() == render_path.resolve():
-        raise OutputPathError(f"--output and --render are the same file {str(output_path)!r}")
-    if render_path:
-        AtomicVideoWriter.check(render_path)
+    output_path, render_path = check_outputs(output, render, force, inputs)
     summary = LiveSummary()
     start = time.monotonic()
     with contextlib.ExitStack() as stack:
@@ -121,7 +112,7 @@ def run_live(
                 frame = live.frame
                 assert frame is not None, "LiveTracker.frame is set before a frame record"
                 if record["state"] != "idle" and results is not None:
-                    results.write_line(_box_line(live.tracker.box, record["score"]))
+                    results.write_line(box_line(live.tracker.box, record["score"]))
                 if render_path is not None:
                     if renderer is None:
                         fps = live.capture.fps or 30.0

@@ -118,9 +118,12 @@ def test_red_model_run_times_both_runtimes_on_the_same_file(red_run, red_onnx):
         measured = {lib: r["fp32"]["median"] for lib, r in gemm["per_library"].items() if r["available"]}
         assert gemm["fp32_gflops"] == max(measured.values()) and gemm["int8_gops"] > 0
         assert run["other_load_cores"] is None or run["other_load_cores"] >= 0
-        assert set(run["tracker"]) == expected  # Tracker.from_file per runtime and arithmetic
+        assert set(run["tracker"]) == expected  # a tracker per runtime and arithmetic, in that backend's worker
         for tracker in run["tracker"].values():
             assert tracker["frames"] == 3 and 0 <= tracker["outside_network_share"] < 1
+            # the latency rows' warm-up and statistics: each frame's network call is inside the frame's time
+            assert tracker["warmup"] == 1 and tracker["network"]["runs"] == tracker["frame"]["runs"] == 3
+            assert 0 < tracker["network"]["p50_ms"] <= tracker["frame"]["p50_ms"]
         (prof,) = run["ort_profile"].values()
         assert prof["threads"] == int(n) and prof["runs"] == 3
         assert prof["file_nodes"] == sum(op_counts(red_onnx).values()) and 0 < prof["optimized_nodes"]

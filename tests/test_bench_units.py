@@ -97,6 +97,58 @@ def test_round_sizes_split_runs_evenly():
     assert sum(round_sizes(57, 7)) == 57
 
 
+class _FakeWorker:
+    """Runs a batch function at once, in this process, logging (worker, function, untimed, timed)."""
+
+    def __init__(self, name, log):
+        self.name, self.log = name, log
+
+    def call(self, fn, untimed, timed):
+        self.log.append((self.name, fn.__name__, untimed, timed))
+        return [(self.name, fn.__name__)] * timed
+
+
+def test_time_in_rounds_interleaves_jobs_each_of_its_own_size_and_batch():
+    from cgtrack_deploy.benchmarks.tracker_fps import track_batch
+
+    log = []
+    a, b = _FakeWorker("a", log), _FakeWorker("b", log)
+    jobs = {
+        "a": timing.Batches(a, 5),
+        "b": timing.Batches(b, 5),
+        "tracker a": timing.Batches(a, 3, track_batch),  # a worker's second kind of batch, fewer timed calls
+    }
+    times = timing.time_in_rounds(jobs, rounds=3, warmup=10)
+    # every job's first batch after the full warm-up, later ones after REWARM_CALLS; a job with fewer batches
+    # than rounds drops out once its calls are done
+    assert log == [
+        ("a", "time_batch", 10, 2), ("b", "time_batch", 10, 2), ("a", "track_batch", 10, 1),
+        ("a", "time_batch", 2, 2), ("b", "time_batch", 2, 2), ("a", "track_batch", 2, 1),
+        ("a", "time_batch", 2, 1), ("b", "time_batch", 2, 1), ("a", "track_batch", 2, 1),
+    ]  # fmt: skip
+    assert {label: len(t) for label, t in times.items()} == {"a": 5, "b": 5, "tracker a": 3}
+    assert set(times["tracker a"]) == {("a", "track_batch")}
+
+
+def test_tracker_figures_are_the_latency_rows_statistics():
+    from cgtrack_deploy.benchmarks.tracker_fps import clip_frames, tracker_figures
+
+    # (frame, network, pre, post) seconds: one slow frame, which moves the means but not the p50s
+    times = [(0.030, 0.028, 0.0015, 0.0005)] * 9 + [(0.120, 0.118, 0.0015, 0.0005)]
+    figures = tracker_figures(times, warmup=10)
+    assert figures["frames"] == 10 and figures["warmup"] == 10
+    assert figures["network"] == timing.summarize([t[1] for t in times])
+    assert figures["frame"] == timing.summarize([t[0] for t in times])
+    assert figures["network"]["p50_ms"] == pytest.approx(28.0) and figures["network"]["max_ms"] == pytest.approx(118.0)
+    assert figures["frame"]["fps"] == pytest.approx(1000 / 30, rel=1e-3)  # 1000 / frame p50, as the latency rows
+    assert figures["fps"] == pytest.approx(10 / 0.39, rel=1e-3)  # frames / total time: the mean's
+    assert figures["per_frame_ms"]["network"] == pytest.approx(37.0)
+    assert figures["outside_network_share"] == pytest.approx(0.02 / 0.39, abs=1e-4)
+    # the clip holds the init frame, the warm-up, the timed frames and every later batch's re-warm
+    assert clip_frames(100, 10, 10) == 1 + 10 + 100 + 9 * 2
+    assert clip_frames(3, 0, 10) == 1 + 3
+
+
 def test_crops_follow_the_contract_sizes():
     from cgtrack_deploy.metadata import ModelContract
 

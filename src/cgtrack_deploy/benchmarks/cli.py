@@ -149,7 +149,13 @@ def check_outputs(json_path, markdown_path, inputs) -> None:
 )
 @click.option("--threads", default="2", show_default=True, help="Thread count(s), comma-separated, e.g. 1,2.")
 @click.option("--runs", default=100, show_default=True, type=int, help="Timed runs per backend.")
-@click.option("--warmup", default=10, show_default=True, type=int, help="Untimed warm-up runs per backend.")
+@click.option(
+    "--warmup",
+    default=10,
+    show_default=True,
+    type=int,
+    help="Untimed warm-up runs per backend, and untimed frames before the tracker's.",
+)
 @click.option(
     "--rounds",
     default=10,
@@ -165,7 +171,9 @@ def check_outputs(json_path, markdown_path, inputs) -> None:
     help="Fewer (or more) timed runs for one variant, e.g. b=30; stated in the report.",
 )
 @click.option("--parity-inputs", default=8, show_default=True, type=int, help="Synthetic crops for parity.")
-@click.option("--tracker-frames", default=100, show_default=True, type=int, help="Frames for tracker fps.")
+@click.option(
+    "--tracker-frames", default=100, show_default=True, type=int, help="Timed frames for tracker fps (its p50)."
+)
 @click.option("--checkpoint", type=click.Path(dir_okay=False), default=None, help="Weights for the models.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of random-init weights and clip.")
 @click.option("--gemm-size", default=2048, show_default=True, type=int, help="N of the NxN GEMM-peak matmuls.")

@@ -6,6 +6,7 @@ from typing import Dict, List, Optional, Sequence
 
 from cgtrack_deploy.measure.environment import BF16_ARITHMETIC, FP16_ARITHMETIC, INT8_DOT_PRODUCT
 from cgtrack_deploy.measure.processes import THREAD_ENV_VARS
+from cgtrack_deploy.measure.timing import REWARM_CALLS
 
 from .backends import REFERENCE_RUNTIME
 from .targets import fastest_line
@@ -37,7 +38,12 @@ TRACKER_HEADERS = [
     "backend",
     "tracker fps",
     "frame p50 ms",
-    "network ms",
+    "frame p90 ms",
+    "frame p99 ms",
+    "network p50 ms",
+    "network p90 ms",
+    "network p99 ms",
+    "network min / max ms",
     "pre ms",
     "post ms",
     "outside network",
@@ -121,15 +127,16 @@ def tracker_rows(report: dict) -> List[List[str]]:
     rows = []
     for variant, threads, run in _runs(report):
         for label, tr in run["tracker"].items():
-            pf = tr["per_frame_ms"]
+            pf, frame, network = tr["per_frame_ms"], tr["frame"], tr["network"]
             rows.append(
                 [
                     variant,
                     threads,
                     label,
-                    _num(tr["fps"], ".1f"),
-                    _num(tr["frame"]["p50_ms"]),
-                    _num(pf["network"]),
+                    _num(frame["fps"], ".1f"),
+                    *(_num(frame[f"p{p}_ms"]) for p in (50, 90, 99)),
+                    *(_num(network[f"p{p}_ms"]) for p in (50, 90, 99)),
+                    f"{_num(network['min_ms'])} / {_num(network['max_ms'])}",
                     _num(pf["preprocess"]),
                     _num(pf["postprocess"]),
                     _pct(tr["outside_network_share"], ".1f"),
@@ -316,8 +323,8 @@ def environment_lines(report: dict) -> List[str]:
             else []
         ),
         f"Started {env['time_utc']}; {runs}; parity over {s['parity_inputs']} synthetic-clip crops; tracker "
-        f"over {s['tracker_frames']} frames; GEMM {s['gemm_n']}x{s['gemm_n']}, median of {s['gemm_repeats']}; "
-        f"wall time {report.get('wall_time_s', '-')} s",
+        f"over {s['tracker_frames']} frames after {s['warmup']} warm-up; GEMM {s['gemm_n']}x{s['gemm_n']}, median "
+        f"of {s['gemm_repeats']}; wall time {report.get('wall_time_s', '-')} s",
     ]
 
 
@@ -380,7 +387,7 @@ def format_text(report: dict) -> str:
     if tracker_rows(report):
         parts += [
             "",
-            "Tracker end-to-end (synthetic clip; ms per frame)",
+            "Tracker end-to-end (synthetic clip; ms per frame, warm-up and p50 as the latency rows)",
             text_table(TRACKER_HEADERS, tracker_rows(report)),
         ]
     parts += ["", "GEMM peaks (median, same threads, same run)", text_table(GEMM_HEADERS, gemm_rows(report))]
@@ -433,8 +440,12 @@ def format_markdown(report: dict, notes: Optional[str] = None) -> str:
             "",
             "## Tracker end-to-end",
             "",
-            "Tracker.from_file on each ONNX file and ncnn folder under each runtime, on the synthetic clip; network / "
-            "pre / post are the Tracker's own timings per frame; outside network = 1 - network / frame time.",
+            "A Tracker over each ONNX file and ncnn folder under each runtime follows the synthetic clip in that "
+            "backend's worker process, on the network its latency row times, and is timed as the latency rows are: "
+            f"its frames in the same interleaved rounds, after the same warm-up (--warmup untimed frames, at most "
+            f"{REWARM_CALLS} before each later round); p50/p90/p99 of each frame and of its network call, tracker fps "
+            "= 1000 / frame p50; pre / post are the Tracker's own mean timings per frame; outside network = 1 - "
+            "network / frame time, over all timed frames.",
             "",
             markdown_table(TRACKER_HEADERS, tracker_rows(report)),
         ]

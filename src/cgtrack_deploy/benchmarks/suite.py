@@ -21,7 +21,7 @@ from cgtrack_deploy.atomic import size_of
 from cgtrack_deploy.errors import BenchmarkError, MetadataError
 from cgtrack_deploy.measure.environment import OtherLoad, collect_environment, load_average
 from cgtrack_deploy.measure.processes import peak_rss_mb, run_once, worker
-from cgtrack_deploy.measure.timing import round_sizes, summarize, time_in_rounds
+from cgtrack_deploy.measure.timing import Batches, round_sizes, summarize, time_in_rounds
 from cgtrack_deploy.metadata import PRECISIONS, file_sha256
 from cgtrack_deploy.runtimes import file_kind, get_runtime
 from cgtrack_deploy.runtimes.registry import model_contract
@@ -32,9 +32,11 @@ from .ort_profile import profile_onnx
 from .parity import compare_outputs
 from .reference import export_files
 from .targets import evaluate_targets, fastest_passing
-from .tracker_fps import tracker_fps
+from .tracker_fps import clip_frames, track_batch, tracker_figures
 
 PROFILE_RUNS = 50
+TRACKED_KINDS = ("onnx", "ncnn")  # deployable files: each of their backends also tracks the synthetic clip
+TRACKER = "tracker: "  # the label prefix of a backend's tracker frames among the timed jobs
 
 Log = Callable[[str], None]
 
@@ -311,27 +313,33 @@ def check_reference_weights(backends: List[Backend], opened: Dict[str, dict], co
 
 def time_interleaved(
     settings: SuiteSettings, backends: List[Backend], contract, threads: int, runs: int, crops, log: Log
-) -> Tuple[Dict[str, dict], Dict[str, str]]:
+) -> Tuple[Dict[str, dict], Dict[str, str], Dict[str, dict]]:
     """Every backend in its own worker process, timed in rounds (A's batch, then B's, ...) so that load from other
-    processes on a shared machine falls on all alike (measure.timing.time_in_rounds: a backend's first batch follows its
-    full warm-up, later ones a short re-warm).
+    processes on a shared machine falls on all alike (measure.timing.time_in_rounds: a backend's first batch follows
+    its full warm-up, later ones a short re-warm). A deployable file's backend (ONNX, ncnn) also tracks the
+    synthetic clip in its worker, its frames in the same rounds and with the same warm-up (tracker_fps).
 
-    Returns the timed backends' results and, by label, why a backend was refused (its file's self-test fails
-    under that runtime)."""
+    Returns the timed backends' results, by label why a backend was refused (its file's self-test fails under
+    that runtime), and the tracker rows."""
+    clip = (clip_frames(settings.tracker_frames, settings.warmup, settings.rounds), settings.seed)
     with contextlib.ExitStack() as stack:
-        workers, results, refused = {}, {}, {}
+        workers, results, refused, jobs = {}, {}, {}, {}
         for backend in backends:
             log(f"[{contract.variant} @{threads}t] loading {backend.label}")
             own = contextlib.ExitStack()
             stack.push(own)  # the worker ends with the others, or at once when it is refused
             w = own.enter_context(worker(threads, f"{backend.label} ({threads} thread(s))"))
-            opened = w.call(open_backend, backend, threads, crops)
+            tracked = backend.file.kind in TRACKED_KINDS
+            opened = w.call(open_backend, backend, threads, crops, clip if tracked else None)
             if "refused" in opened:
                 own.close()
                 log(f"[{contract.variant} @{threads}t] {backend.label} not timed: {opened['refused']}")
                 refused[backend.label] = opened["refused"]
                 continue
             workers[backend.label] = w
+            jobs[backend.label] = Batches(w, runs)
+            if tracked:
+                jobs[TRACKER + backend.label] = Batches(w, settings.tracker_frames, track_batch)
             results[backend.label] = {
                 "runtime": backend.runtime,
                 "precision": backend.file.precision,
@@ -341,18 +349,25 @@ def time_interleaved(
             }
         check_reference_weights(backends, results, contract)
         sizes = round_sizes(runs, settings.rounds)
+        tracking = len(jobs) > len(workers)
+        frames = f" and {settings.tracker_frames} tracker frames on the synthetic clip" if tracking else ""
         log(
-            f"[{contract.variant} @{threads}t] {settings.warmup} warm-up + {runs} timed runs each, in {len(sizes)} "
-            f"interleaved rounds"
+            f"[{contract.variant} @{threads}t] {settings.warmup} warm-up + {runs} timed runs each{frames}, in "
+            f"{len(sizes)} interleaved rounds"
         )
-        times = time_in_rounds(workers, runs, settings.rounds, settings.warmup)
+        times = time_in_rounds(jobs, settings.rounds, settings.warmup)
         for label, w in workers.items():
             results[label].update(
                 latency=summarize(times[label]),
                 times_ms=[round(t * 1e3, 3) for t in times[label]],
                 peak_rss_mb=w.call(peak_rss_mb),
             )
-    return results, refused
+        trackers = {
+            label: tracker_figures(times[TRACKER + label], settings.warmup)
+            for label in workers
+            if TRACKER + label in times
+        }
+    return results, refused, trackers
 
 
 def derive(results: Dict[str, dict], macs: int, gemm: dict) -> None:
@@ -377,7 +392,7 @@ def measure_threads(
     contract = models["contract"]
     variant = contract.variant
     runs = settings.runs_by_variant.get(variant, settings.runs)
-    results, refused = time_interleaved(settings, backends, contract, threads, runs, crops, log)
+    results, refused, trackers = time_interleaved(settings, backends, contract, threads, runs, crops, log)
     for backend in backends:
         if backend.label in results:
             results[backend.label]["gate"] = backend_gate(models, backend)
@@ -401,36 +416,23 @@ def measure_threads(
         "gemm": gemm,
         "backends": results,
         "refused": refused,
-        "tracker": {},
+        "tracker": trackers,
         "ort_profile": {},
     }
     for backend in backends:
-        if backend.file.kind not in ("onnx", "ncnn") or backend.label in refused:  # deployable files, where right
+        if not settings.profile or backend.runtime != "onnxruntime" or backend.label in refused:
             continue
-        log(f"[{variant} @{threads}t] tracker on {settings.tracker_frames} synthetic frames ({backend.label})")
-        run["tracker"][backend.label] = run_once(
+        log(f"[{variant} @{threads}t] onnxruntime profile ({backend.label})")
+        run["ort_profile"][backend.file.precision] = run_once(
             threads,
-            f"tracker ({backend.label}, {threads} thread(s))",
-            tracker_fps,
+            f"onnxruntime profile ({backend.label}, {threads} thread(s))",
+            profile_onnx,
             backend.file.path,
-            backend.runtime,
             threads,
-            settings.tracker_frames,
-            settings.seed,
-            backend.options,
+            crops,
+            min(runs, PROFILE_RUNS),
+            settings.warmup,
         )
-        if settings.profile and backend.runtime == "onnxruntime":
-            log(f"[{variant} @{threads}t] onnxruntime profile ({backend.label})")
-            run["ort_profile"][backend.file.precision] = run_once(
-                threads,
-                f"onnxruntime profile ({backend.label}, {threads} thread(s))",
-                profile_onnx,
-                backend.file.path,
-                threads,
-                crops,
-                min(runs, PROFILE_RUNS),
-                settings.warmup,
-            )
     return run
 
 

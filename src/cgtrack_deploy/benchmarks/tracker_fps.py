@@ -1,41 +1,74 @@
-"""End-to-end tracker speed on the synthetic clip: Tracker.from_file over a model file and runtime, every frame
-timed (crop + normalise + network + decode + map back), with the share of frame time outside the network taken
-from the Tracker's own timings."""
+"""End-to-end tracker speed on the synthetic clip, timed as the latency rows are, so that the two compare.
+
+In each backend's worker process, a Tracker over the very network the latency rows time follows the synthetic
+clip; its frames are timed in the same interleaved rounds as every backend's network calls
+(measure.timing.time_in_rounds), after the same warm-up (the bench's --warmup untimed frames, then REWARM_CALLS
+before each later batch), and summarised with the same statistic, the p50, and its spread (p90, p99, min, max).
+Each frame is timed whole (crop + normalise + network + decode + map back) and its network call with it, from
+the Tracker's own timings; their means are kept beside the p50s.
+"""
 
 from __future__ import annotations
 
 import time
+from typing import Any, Dict, List, Sequence, Tuple
 
-from ..errors import InputError
-from ..measure.timing import summarize
+from ..measure.timing import REWARM_CALLS, round_sizes, summarize
 
-WARMUP_FRAMES = 5
+_run: Dict[str, Any] = {}  # the tracker this worker process holds, its clip and the next frame's index
 
 
-def tracker_fps(path: str, runtime: str, threads: int, frames: int, seed: int, options=None) -> dict:
-    """Worker side: track `frames` frames of the synthetic clip (after WARMUP_FRAMES untimed ones)."""
-    from cgtrack_deploy.synthetic import make_clip
+def clip_frames(frames: int, warmup: int, rounds: int) -> int:
+    """Frames the clip needs for `frames` timed ones in up to `rounds` batches, with every batch's untimed ones."""
+    batches = len(round_sizes(frames, rounds))
+    return 1 + warmup + frames + (batches - 1) * min(REWARM_CALLS, warmup)
+
+
+def hold_tracker(network, frames: int, seed: int) -> None:
+    """Worker side: a Tracker over `network` (the one this worker times), initialised on frame 0 of a synthetic
+    clip of `frames` frames, each rendered when it is tracked; track_batch runs it."""
+    from cgtrack_deploy.synthetic import synthetic_clip
     from cgtrack_deploy.tracker import Tracker
 
-    if frames < 1:
-        raise InputError(f"--tracker-frames={frames}: must be at least 1")
-    clip, boxes = make_clip(frames + WARMUP_FRAMES + 1, seed=seed)
-    tracker = Tracker.from_file(path, runtime=runtime, threads=threads, channel_order="BGR", **(options or {}))
-    tracker.initialize(clip[0], boxes[0])
-    for frame in clip[1 : WARMUP_FRAMES + 1]:
-        tracker.track(frame)
-    tracker.reset_timings()
-    frame_times = []
-    for frame in clip[WARMUP_FRAMES + 1 :]:
+    clip = synthetic_clip(frames, seed=seed)
+    tracker = Tracker(network, channel_order="BGR")
+    tracker.initialize(clip.frame(0), clip.gt[0])
+    _run.update(tracker=tracker, clip=clip, next=1)
+
+
+def track_batch(warmup: int, frames: int) -> List[Tuple[float, float, float, float]]:
+    """Worker side: `warmup` untimed frames, then (frame, network, pre, post) seconds of each of `frames` frames."""
+    tracker, clip = _run["tracker"], _run["clip"]
+    times = []
+    for i in range(warmup + frames):
+        frame = clip.frame(_run["next"])
+        _run["next"] += 1
+        t = tracker.timings
+        before = (t.network_s, t.preprocess_s, t.postprocess_s)
         start = time.perf_counter()
         tracker.track(frame)
-        frame_times.append(time.perf_counter() - start)
-    total = sum(frame_times)
+        elapsed = time.perf_counter() - start
+        if i >= warmup:
+            times.append((elapsed, t.network_s - before[0], t.preprocess_s - before[1], t.postprocess_s - before[2]))
+    return times
+
+
+def tracker_figures(times: Sequence[Tuple[float, float, float, float]], warmup: int) -> dict:
+    """Parent side: the tracker row of track_batch's timings (at least one frame's)."""
+    frame_s, network_s, pre_s, post_s = (list(column) for column in zip(*times))
+    n, total = len(frame_s), sum(frame_s)
     return {
-        "frames": len(frame_times),
-        "frame": summarize(frame_times),
-        "fps": round(len(frame_times) / total, 2),
-        "per_frame_ms": {k: round(v, 3) for k, v in tracker.timings.per_frame_ms().items()},
+        "frames": n,
+        "warmup": warmup,
+        "frame": summarize(frame_s),  # its fps is 1000 / frame p50, as the latency rows'
+        "network": summarize(network_s),  # each frame's network call: comparable with the latency rows
+        "fps": round(n / total, 2),  # frames / their total time: the mean's fps
+        "per_frame_ms": {  # means
+            "network": round(1e3 * sum(network_s) / n, 3),
+            "preprocess": round(1e3 * sum(pre_s) / n, 3),
+            "postprocess": round(1e3 * sum(post_s) / n, 3),
+            "total": round(1e3 * (sum(network_s) + sum(pre_s) + sum(post_s)) / n, 3),
+        },
         # outside = everything in a frame but the network call (crop, normalise, decode, map back, checks)
-        "outside_network_share": round(1.0 - tracker.timings.network_s / total, 4),
+        "outside_network_share": round(1.0 - sum(network_s) / total, 4),
     }

@@ -15,8 +15,8 @@ from typing import Dict, Mapping
 
 import numpy as np
 
-from cgtrack_deploy.measure.processes import Worker, worker
-from cgtrack_deploy.measure.timing import hold, time_in_rounds
+from cgtrack_deploy.measure.processes import worker
+from cgtrack_deploy.measure.timing import Batches, hold, time_in_rounds
 
 WARMUP_CALLS = 2
 TIMING_BATCHES = 5  # interleaved rounds the timed calls of each file are split into
@@ -28,12 +28,12 @@ def median_ms(
     """{label: median milliseconds per network call} over `rounds` timed calls of each file, each file in its own
     worker process with `threads` threads, the calls interleaved in up to TIMING_BATCHES batches."""
     with contextlib.ExitStack() as stack:
-        workers: Dict[str, Worker] = {}
+        jobs: Dict[str, Batches] = {}
         for label, path in files.items():
-            name = f"timing {label} ({threads} thread(s))"
-            workers[label] = stack.enter_context(worker(threads, name, check_pools=False))
-            workers[label].call(_hold_session, os.fspath(path), threads, feed)
-        times = time_in_rounds(workers, rounds, TIMING_BATCHES, WARMUP_CALLS)
+            w = stack.enter_context(worker(threads, f"timing {label} ({threads} thread(s))", check_pools=False))
+            w.call(_hold_session, os.fspath(path), threads, feed)
+            jobs[label] = Batches(w, rounds)
+        times = time_in_rounds(jobs, TIMING_BATCHES, WARMUP_CALLS)
     return {label: 1e3 * float(np.median(values)) for label, values in times.items()}
 
 

@@ -1,12 +1,14 @@
 """The timing loop every speed figure of the package comes from (time_calls), its statistics (summarize), and its
 worker-process form: a worker holds one call (hold) and times batches of it on request (time_batch), and the parent
 interleaves the batches of several workers in rounds (time_in_rounds), so that the other load of a shared machine
-falls on all of them alike.
+falls on all of them alike. A worker can take part with batches of its own kind too (Batches.batch: a tracker's
+frames beside its network's calls).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any, Callable, Dict, List, Mapping, Sequence
 
 import numpy as np
@@ -85,13 +87,27 @@ def time_batch(warmup: int, runs: int) -> List[float]:
     return times
 
 
-def time_in_rounds(workers: Mapping[str, Any], runs: int, rounds: int, warmup: int) -> Dict[str, List[float]]:
-    """Parent side: {label: call times (s)} of `runs` calls of the call each worker process holds (hold), in at
-    most `rounds` interleaved batches (A's batch, then B's, ...) so that load from other processes on a shared
-    machine falls on all alike. The first batch follows `warmup` untimed calls, later ones REWARM_CALLS (their
+@dataclass(frozen=True)
+class Batches:
+    """A worker's part in interleaved rounds: `runs` timed calls, each round's share of them timed by `batch`, a
+    function run in the worker as batch(warmup, n) that returns the timings of its n timed calls (time_batch: the
+    held call's times in seconds)."""
+
+    worker: Any
+    runs: int
+    batch: Callable[[int, int], list] = time_batch
+
+
+def time_in_rounds(jobs: Mapping[str, Batches], rounds: int, warmup: int) -> Dict[str, list]:
+    """Parent side: {label: the timings of its job's `runs` calls}, each job's calls in at most `rounds` batches and
+    the batches of all jobs interleaved (A's batch, then B's, ...) so that load from other processes on a shared
+    machine falls on all alike. A job's first batch follows `warmup` untimed calls, later ones REWARM_CALLS (their
     caches went cold while the others ran)."""
-    times: Dict[str, List[float]] = {label: [] for label in workers}
-    for i, size in enumerate(round_sizes(runs, rounds)):
-        for label, w in workers.items():
-            times[label] += w.call(time_batch, warmup if i == 0 else min(REWARM_CALLS, warmup), size)
+    sizes = {label: round_sizes(job.runs, rounds) for label, job in jobs.items()}
+    times: Dict[str, list] = {label: [] for label in jobs}
+    for i in range(max(map(len, sizes.values()), default=0)):
+        for label, job in jobs.items():
+            if i < len(sizes[label]):
+                untimed = warmup if i == 0 else min(REWARM_CALLS, warmup)
+                times[label] += job.worker.call(job.batch, untimed, sizes[label][i])
     return times

@@ -118,7 +118,7 @@ def test_red_model_run_times_both_runtimes_on_the_same_file(red_run, red_onnx):
         measured = {lib: r["fp32"]["median"] for lib, r in gemm["per_library"].items() if r["available"]}
         assert gemm["fp32_gflops"] == max(measured.values()) and gemm["int8_gops"] > 0
         assert run["other_load_cores"] is None or run["other_load_cores"] >= 0
-        assert set(run["tracker"]) == expected  # a tracker per runtime and arithmetic, in that backend's worker
+        assert set(run["tracker"]) == expected  # Tracker.from_file per runtime and arithmetic
         for tracker in run["tracker"].values():
             assert tracker["frames"] == 3 and 0 <= tracker["outside_network_share"] < 1
             # the latency rows' warm-up and statistics: each frame's network call is inside the frame's time

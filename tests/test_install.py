@@ -89,6 +89,8 @@ def test_wheel_installs_the_package_data(installed):
     assert sorted(p.name for p in data.glob("*.onnx")) == ["matmul_fp32.onnx", "matmul_u8s8.onnx"]
     for package in ("runtimes", "evaluation", "benchmarks", "export", "models"):
         assert (target / "cgtrack_deploy" / package / "__init__.py").is_file(), package
+    for package in ("measure", "gate", "benchmarks/studies"):  # the low rooms and the studies ship too
+        assert (target / "cgtrack_deploy" / package / "__init__.py").is_file(), package
 
 
 def test_installed_bench_runs_from_the_repository_root(installed, red_onnx, tmp_path):

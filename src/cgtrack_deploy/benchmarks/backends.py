@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Dict, Optional
 
 import numpy as np
 
@@ -19,8 +19,6 @@ from cgtrack_deploy import processing
 from cgtrack_deploy.config import OUTPUT_ROLES
 from cgtrack_deploy.errors import InputError
 from cgtrack_deploy.measure.timing import hold
-
-from .tracker_fps import hold_tracker
 
 FRAME_CHANNEL_ORDER = "BGR"
 CLIP_FRAMES = 100  # the synthetic clip's motion is paced per 100 frames; shorter clips jump between frames
@@ -95,12 +93,9 @@ def network_inputs(crops: Dict[str, np.ndarray], contract) -> list:
     return [(template, norm(crop)) for crop in crops["search"]]
 
 
-def open_backend(
-    backend: Backend, threads: int, crops: Dict[str, np.ndarray], tracker_clip: Optional[Tuple[int, int]] = None
-) -> dict:
+def open_backend(backend: Backend, threads: int, crops: Dict[str, np.ndarray]) -> dict:
     """Worker side: open the backend, run the file's self-test through it, run the parity crops through it (also
-    its first, cold calls) and hold it for the timing loop (measure.timing.time_batch); with `tracker_clip`
-    (frames, seed), also a Tracker over it on that synthetic clip (tracker_fps.hold_tracker). Returns what it is
+    its first, cold calls) and hold it for the timing loop (measure.timing.time_batch). Returns what it is
     (describe(), contract weights), its load time and its outputs, or {"refused": why} when the self-test fails
     under this runtime: its boxes would be wrong, so its speed is not worth reporting."""
     from cgtrack_deploy.errors import SelfTestError
@@ -119,8 +114,6 @@ def open_backend(
     outputs = [network(t, s) for t, s in inputs]
     first_calls_s = time.perf_counter() - start
     hold(network, inputs)
-    if tracker_clip is not None:
-        hold_tracker(network, *tracker_clip)
     return {
         "describe": network.describe(),
         "weights": network.contract.weights,

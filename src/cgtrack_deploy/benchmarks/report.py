@@ -440,8 +440,8 @@ def format_markdown(report: dict, notes: Optional[str] = None) -> str:
             "",
             "## Tracker end-to-end",
             "",
-            "A Tracker over each ONNX file and ncnn folder under each runtime follows the synthetic clip in that "
-            "backend's worker process, on the network its latency row times, and is timed as the latency rows are: "
+            "Tracker.from_file over each ONNX file and ncnn folder under each runtime follows the synthetic clip in "
+            "a worker process of its own, and is timed as the latency rows are: "
             f"its frames in the same interleaved rounds, after the same warm-up (--warmup untimed frames, at most "
             f"{REWARM_CALLS} before each later round); p50/p90/p99 of each frame and of its network call, tracker fps "
             "= 1000 / frame p50; pre / post are the Tracker's own mean timings per frame; outside network = 1 - "

@@ -32,10 +32,10 @@ from .ort_profile import profile_onnx
 from .parity import compare_outputs
 from .reference import export_files
 from .targets import evaluate_targets, fastest_passing
-from .tracker_fps import clip_frames, track_batch, tracker_figures
+from .tracker_fps import clip_frames, hold_tracker, track_batch, tracker_figures
 
 PROFILE_RUNS = 50
-TRACKED_KINDS = ("onnx", "ncnn")  # deployable files: each of their backends also tracks the synthetic clip
+TRACKED_KINDS = ("onnx", "ncnn")  # deployable files: each of their backends also has a tracker timed
 TRACKER = "tracker: "  # the label prefix of a backend's tracker frames among the timed jobs
 
 Log = Callable[[str], None]
@@ -316,8 +316,8 @@ def time_interleaved(
 ) -> Tuple[Dict[str, dict], Dict[str, str], Dict[str, dict]]:
     """Every backend in its own worker process, timed in rounds (A's batch, then B's, ...) so that load from other
     processes on a shared machine falls on all alike (measure.timing.time_in_rounds: a backend's first batch follows
-    its full warm-up, later ones a short re-warm). A deployable file's backend (ONNX, ncnn) also tracks the
-    synthetic clip in its worker, its frames in the same rounds and with the same warm-up (tracker_fps).
+    its full warm-up, later ones a short re-warm). A deployable file's backend (ONNX, ncnn) also has a tracker in a
+    worker of its own, its frames timed in the same rounds and with the same warm-up (tracker_fps).
 
     Returns the timed backends' results, by label why a backend was refused (its file's self-test fails under
     that runtime), and the tracker rows."""
@@ -329,8 +329,7 @@ def time_interleaved(
             own = contextlib.ExitStack()
             stack.push(own)  # the worker ends with the others, or at once when it is refused
             w = own.enter_context(worker(threads, f"{backend.label} ({threads} thread(s))"))
-            tracked = backend.file.kind in TRACKED_KINDS
-            opened = w.call(open_backend, backend, threads, crops, clip if tracked else None)
+            opened = w.call(open_backend, backend, threads, crops)
             if "refused" in opened:
                 own.close()
                 log(f"[{contract.variant} @{threads}t] {backend.label} not timed: {opened['refused']}")
@@ -338,8 +337,10 @@ def time_interleaved(
                 continue
             workers[backend.label] = w
             jobs[backend.label] = Batches(w, runs)
-            if tracked:
-                jobs[TRACKER + backend.label] = Batches(w, settings.tracker_frames, track_batch)
+            if backend.file.kind in TRACKED_KINDS:
+                t = own.enter_context(worker(threads, f"tracker ({backend.label}, {threads} thread(s))"))
+                t.call(hold_tracker, backend.file.path, backend.runtime, threads, backend.options, *clip)
+                jobs[TRACKER + backend.label] = Batches(t, settings.tracker_frames, track_batch)
             results[backend.label] = {
                 "runtime": backend.runtime,
                 "precision": backend.file.precision,

@@ -1,11 +1,12 @@
 """End-to-end tracker speed on the synthetic clip, timed as the latency rows are, so that the two compare.
 
-In each backend's worker process, a Tracker over the very network the latency rows time follows the synthetic
-clip; its frames are timed in the same interleaved rounds as every backend's network calls
-(measure.timing.time_in_rounds), after the same warm-up (the bench's --warmup untimed frames, then REWARM_CALLS
-before each later batch), and summarised with the same statistic, the p50, and its spread (p90, p99, min, max).
-Each frame is timed whole (crop + normalise + network + decode + map back) and its network call with it, from
-the Tracker's own timings; their means are kept beside the p50s.
+For each deployable backend a worker process of its own, as a tracker runs on a device, holds Tracker.from_file
+over the backend's file and runtime (its self-test included) following the synthetic clip; its frames are timed in
+the same interleaved rounds as every backend's network calls (measure.timing.time_in_rounds), after the same
+warm-up (the bench's --warmup untimed frames, then REWARM_CALLS before each later batch), and summarised with the
+same statistic, the p50, and its spread (p90, p99, min, max). Each frame is timed whole (crop + normalise +
+network + decode + map back) and its network call with it, from the Tracker's own timings; their means are kept
+beside the p50s.
 """
 
 from __future__ import annotations
@@ -24,14 +25,14 @@ def clip_frames(frames: int, warmup: int, rounds: int) -> int:
     return 1 + warmup + frames + (batches - 1) * min(REWARM_CALLS, warmup)
 
 
-def hold_tracker(network, frames: int, seed: int) -> None:
-    """Worker side: a Tracker over `network` (the one this worker times), initialised on frame 0 of a synthetic
-    clip of `frames` frames, each rendered when it is tracked; track_batch runs it."""
+def hold_tracker(path: str, runtime: str, threads: int, options: dict, frames: int, seed: int) -> None:
+    """Worker side: Tracker.from_file over the file and runtime, initialised on frame 0 of a synthetic clip of
+    `frames` frames, each rendered when it is tracked; track_batch runs it."""
     from cgtrack_deploy.synthetic import synthetic_clip
     from cgtrack_deploy.tracker import Tracker
 
     clip = synthetic_clip(frames, seed=seed)
-    tracker = Tracker(network, channel_order="BGR")
+    tracker = Tracker.from_file(path, runtime=runtime, threads=threads, channel_order="BGR", **options)
     tracker.initialize(clip.frame(0), clip.gt[0])
     _run.update(tracker=tracker, clip=clip, next=1)
 

@@ -1,7 +1,8 @@
 """The benchmark suite. For each variant: the model files (the given ones, or an export in a worker process),
 the backends (every requested registry runtime with every file it reads), and for each thread count the backends
-timed in interleaved rounds (each in its own worker process), their parity against PyTorch eager, the GEMM peaks,
-tracker fps on each ONNX file under each runtime, and onnxruntime's profile if asked. Returns one JSON-able dict.
+timed in interleaved rounds (each in its own worker process) with a tracker on each ONNX file and ncnn folder
+under each runtime (its frames in the same rounds), their parity against PyTorch eager, the GEMM peaks, and
+onnxruntime's profile if asked. Returns one JSON-able dict.
 
 This process imports neither torch nor onnx: whatever needs them runs in a worker.
 """

@@ -73,6 +73,11 @@ def test_decoder_check_flags_a_wrong_class():
         ["4e21cc20\tfp32_simd\tfmla v0.4s, v1.4s, v1.4s\n", "4e410c20\tfp32_simd\tfmla v0.8h, v1.8h, v1.8h\n"]
     )
     assert len(bad) == 1 and "fmla v0.8h" in bad[0]
+    # a word qemu's capstone does not know is disassembled again by GNU objdump where it is installed
+    if shutil.which(check_dump.OBJDUMP):
+        _, bad = check_dump.check(["4f001094\tfp16_simd\t.byte 0x94, 0x10, 0x00, 0x4f\n",
+                                   "88e07c41\tother\t.byte 0x41, 0x7c, 0xe0, 0x88\n"])  # fmt: skip
+        assert len(bad) == 1 and "casa" in bad[0], bad
 
 
 # ---- under emulation ----------------------------------------------------------------------------------------------
@@ -84,7 +89,7 @@ def _missing() -> str:
     if os.geteuid() != 0:
         return "not root (chroot and mounts)"
     for tool, package in (("unshare", "util-linux"), ("qemu-aarch64", "qemu-user"), ("gcc", "gcc"),
-                          ("pkg-config", "pkg-config")):  # fmt: skip
+                          ("pkg-config", "pkg-config"), (check_dump.OBJDUMP, "binutils-aarch64-linux-gnu")):  # fmt: skip
         if shutil.which(tool) is None:
             return f"{tool} missing (Debian package {package}; scripts/arm_speed.sh installs it)"
     if not (CACHE / "rootfs-bookworm" / ".complete").is_file():
@@ -163,6 +168,7 @@ def _count(emulator, cpu, width, options="fp32", calls=2, dump=False, reference=
     return marks.calls(out.read_text()), info
 
 
+@pytest.mark.torch  # the tiny model is exported with torch and pnnx
 def test_decoder_agrees_with_the_disassembler(emulator):
     _count(emulator, "cortex-a76", 64, options="bench", calls=1, dump=True)
     by_class, bad = check_dump.check(open(emulator["work"] / "w64-cortex-a76-bench-1-mix.dump", errors="replace"))
@@ -170,6 +176,7 @@ def test_decoder_agrees_with_the_disassembler(emulator):
     assert by_class["fp16_simd"] > 0 and by_class["simd_ldst"] > 0 and by_class["other"] > 0
 
 
+@pytest.mark.torch  # the tiny model is exported with torch and pnnx
 def test_warm_counts_repeat_and_grow_with_the_work(emulator):
     small, _ = _count(emulator, "cortex-a76", 32)
     large, info = _count(emulator, "cortex-a76", 64)
@@ -184,6 +191,7 @@ def test_warm_counts_repeat_and_grow_with_the_work(emulator):
     assert abs(ratio / expected - 1) < 0.25, (ratio, expected)
 
 
+@pytest.mark.torch  # the tiny model is exported with torch and pnnx
 def test_markers_agree_with_qemu_insn_plugin_by_process_difference(emulator):
     one, _ = _count(emulator, "cortex-a76", 64, calls=0, reference=True)
     three, _ = _count(emulator, "cortex-a76", 64, calls=2, reference=True)
@@ -192,6 +200,7 @@ def test_markers_agree_with_qemu_insn_plugin_by_process_difference(emulator):
     assert abs(mine["warm"]["total"] / by_difference - 1) < 0.02, (mine["warm"]["total"], by_difference)
 
 
+@pytest.mark.torch  # the tiny model is exported with torch and pnnx
 def test_fp16_arithmetic_only_where_the_cpu_has_it(emulator):
     a76, _ = _count(emulator, "cortex-a76", 64, options="bench", calls=1)
     a72, info = _count(emulator, "cortex-a72", 64, options="bench", calls=1)

@@ -36,7 +36,7 @@ from helpers.export_models import decisive_model
     [
         (["--precision", "int8", "--format", "torchscript"], "precision int8 is only available for ONNX"),
         (["--precision", "fp16", "--format", "torchscript"], "precision fp16 is only available for ONNX"),
-        (["--precision", "int8", "--opencv"], "runs a QDQ int8 graph with int8 arithmetic of its own"),
+        (["--precision", "int8", "--opencv"], "cannot run the QDQ int8 graph"),
         (["--precision", "fp16", "--opencv"], "cannot run the fp16 graph"),
         (["--precision", "int8", "--calibration", "nowhere/clip.mp4@1,2,3,4"], "does not exist"),
         (["--precision", "int8", "--calibration", "synthetic@1,2"], "the part after '@' must be the init box"),

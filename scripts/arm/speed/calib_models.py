@@ -337,6 +337,77 @@ class AlexNet(nn.Module):
         return F.softmax(self.classifier(self.features(x).flatten(1)), dim=1)
 
 
+# ---- ViT-B/32 at 384 (ncnn's vision_transformer), YOLOv4-tiny at 416 (ncnn's yolov4-tiny) ----------------------
+class ViTBlock(nn.Module):
+    def __init__(self, dim=768, heads=12, mlp=3072):
+        super().__init__()
+        self.ln1, self.ln2 = nn.LayerNorm(dim, eps=1e-6), nn.LayerNorm(dim, eps=1e-6)
+        self.attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.mlp = nn.Sequential(nn.Linear(dim, mlp), nn.GELU(), nn.Linear(mlp, dim))
+
+    def forward(self, x):
+        y = self.ln1(x)
+        x = x + self.attn(y, y, y, need_weights=False)[0]
+        return x + self.mlp(self.ln2(x))
+
+
+class ViT(nn.Module):
+    def __init__(self, size=384, patch=32, dim=768, depth=12):
+        super().__init__()
+        self.embed = nn.Conv2d(3, dim, patch, patch)
+        tokens = (size // patch) ** 2 + 1
+        self.cls = nn.Parameter(torch.randn(1, 1, dim) * 0.02)
+        self.pos = nn.Parameter(torch.randn(1, tokens, dim) * 0.02)
+        self.blocks = nn.Sequential(*(ViTBlock(dim) for _ in range(depth)))
+        self.norm = nn.LayerNorm(dim, eps=1e-6)
+        self.head = nn.Linear(dim, 1000)
+
+    def forward(self, x):
+        x = self.embed(x).flatten(2).transpose(1, 2)
+        x = torch.cat([self.cls.expand(x.shape[0], -1, -1), x], 1) + self.pos
+        x = self.norm(self.blocks(x))
+        return F.softmax(self.head(x[:, 0]), dim=-1)
+
+
+class YOLOv4Tiny(nn.Module):
+    """Darknet's yolov4-tiny.cfg: CSP blocks with the channel-half route, two YOLO heads (13x13, 26x26 at 416);
+    the detection-output step of ncnn's graph (Yolov3DetectionOutput, decoding and NMS) is not part of it."""
+
+    def __init__(self):
+        super().__init__()
+        leaky = lambda: nn.LeakyReLU(0.1, inplace=True)  # noqa: E731
+        c = lambda i, o, k=3, s=1: cbr(i, o, k, s, act=leaky())  # noqa: E731
+        self.l0, self.l1, self.l2 = c(3, 32, 3, 2), c(32, 64, 3, 2), c(64, 64)
+        self.l4, self.l5, self.l7 = c(32, 32), c(32, 32), c(64, 64, 1)
+        self.l10, self.l12, self.l13, self.l15 = c(128, 128), c(64, 64), c(64, 64), c(128, 128, 1)
+        self.l18, self.l20, self.l21, self.l23 = c(256, 256), c(128, 128), c(128, 128), c(256, 256, 1)
+        self.l26, self.l27, self.l28 = c(512, 512), c(512, 256, 1), c(256, 512)
+        self.head1 = nn.Conv2d(512, 255, 1)
+        self.l32, self.l35 = c(256, 128, 1), c(384, 256)
+        self.head2 = nn.Conv2d(256, 255, 1)
+        self.pool = nn.MaxPool2d(2, 2)
+
+    def csp(self, x, a, b, t):
+        half = x[:, x.shape[1] // 2 :]
+        ya = a(half)
+        yb = b(ya)
+        return t(torch.cat([yb, ya], 1))
+
+    def forward(self, x):
+        x2 = self.l2(self.l1(self.l0(x)))
+        x8 = torch.cat([x2, self.csp(x2, self.l4, self.l5, self.l7)], 1)
+        x10 = self.l10(self.pool(x8))
+        x16 = torch.cat([x10, self.csp(x10, self.l12, self.l13, self.l15)], 1)
+        x18 = self.l18(self.pool(x16))
+        x23 = self.csp(x18, self.l20, self.l21, self.l23)
+        x24 = torch.cat([x18, x23], 1)
+        x27 = self.l27(self.l26(self.pool(x24)))
+        out1 = self.head1(self.l28(x27))
+        up = F.interpolate(self.l32(x27), scale_factor=2.0, mode="nearest")
+        out2 = self.head2(self.l35(torch.cat([up, x23], 1)))
+        return out1, out2
+
+
 # ---- YOLO11 (n, s) ----------------------------------------------------------------------------------------------
 def yconv(cin, cout, k=1, s=1, g=1, act=True) -> nn.Sequential:
     """Ultralytics Conv: Conv2d (no bias, 'same' padding) + BatchNorm + SiLU."""
@@ -408,8 +479,10 @@ class YAttention(nn.Module):
     def forward(self, x):
         b, c, h, w = x.shape
         n = h * w
-        q, k, v = self.qkv(x).view(b, self.heads, 2 * self.key_dim + self.head_dim, n).split(
-            [self.key_dim, self.key_dim, self.head_dim], dim=2
+        q, k, v = (
+            self.qkv(x)
+            .view(b, self.heads, 2 * self.key_dim + self.head_dim, n)
+            .split([self.key_dim, self.key_dim, self.head_dim], dim=2)
         )
         attn = ((q.transpose(-2, -1) @ k) * self.scale).softmax(dim=-1)
         y = (v @ attn.transpose(-2, -1)).view(b, c, h, w) + self.pe(v.reshape(b, c, h, w))
@@ -527,6 +600,8 @@ MODELS: Dict[str, Tuple[Callable[[], nn.Module], Tuple[int, int, int, int], Opti
     "resnet50": (lambda: resnet(Bottleneck, [3, 4, 6, 3]), (1, 3, 224, 224), 25.56e6),
     "googlenet": (googlenet, (1, 3, 224, 224), 7.0e6),
     "alexnet": (AlexNet, (1, 3, 227, 227), 61.0e6),
+    "vision_transformer": (ViT, (1, 3, 384, 384), 88.2e6),
+    "yolov4-tiny": (YOLOv4Tiny, (1, 3, 416, 416), 6.06e6),
     "yolo11n": (lambda: YOLO11(0.25), (1, 3, 640, 640), 2.6e6),
     "yolo11s": (lambda: YOLO11(0.50), (1, 3, 640, 640), 9.4e6),
 }

@@ -27,6 +27,9 @@ import sys
 import time
 
 MARK_SYSCALL = 50805  # insnmix.c's default mark=N
+# what a count means (markers, calls, inputs); part of every cached count's key (scripts/arm/speed/speed.py), so a
+# change here that changes the counts must bump it
+PROTOCOL = 2  # 2: ncnn's input array kept alive through every call (an ncnn.Mat does not own its array)
 _libc = ctypes.CDLL(None, use_errno=True)
 _libc.syscall.restype = ctypes.c_long
 
@@ -120,16 +123,19 @@ def ncnn_network(args, info):
         raise SystemExit(f"count.py: ncnn cannot load {args.ncnn}")
     inputs, outputs = list(net.input_names()), list(net.output_names())
     x = np.full(shape[1:], 0.01, dtype=np.float32)  # benchncnn fills its input with 0.01
-    mat = ncnn.Mat(x)
     info.update(
         runtime_version=ncnn.__version__,
         ncnn_module=os.path.dirname(ncnn.__file__),
         inputs={inputs[0]: shape},
         outputs=outputs,
-        ncnn_options={k: getattr(opt, k) for k in dir(opt) if k.startswith("use_") or k in ("lightmode", "num_threads")},
+        ncnn_options={
+            k: getattr(opt, k) for k in dir(opt) if k.startswith("use_") or k in ("lightmode", "num_threads")
+        },
     )
 
     def call():
+        # an ncnn.Mat made from an array neither copies nor owns it: x, held by this closure, outlives the call
+        mat = ncnn.Mat(x)
         ex = net.create_extractor()
         ex.input(inputs[0], mat)
         for name in outputs:

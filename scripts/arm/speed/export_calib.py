@@ -41,19 +41,22 @@ def export(name: str, out: Path) -> dict:
     shape = calib_models.MODELS[name][1]
     x = torch.rand(shape, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
-        reference = model(x).numpy()
+        y = model(x)
+        references = [t.numpy() for t in (y if isinstance(y, tuple) else (y,))]
         with FlopCounterMode(display=False) as counter:
             model(x)
+    names = ["output"] if len(references) == 1 else [f"output{i}" for i in range(len(references))]
     onnx_path = out / f"{name}.onnx"
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        graph = onnx_export.trace_to_onnx(model, (x,), Path(tmp) / "raw.onnx", OPSET, ["input"], ["output"])
+        graph = onnx_export.trace_to_onnx(model, (x,), Path(tmp) / "raw.onnx", OPSET, ["input"], names)
         graph = onnx_export.simplify_model(graph)
         onnx.save(graph, str(onnx_path))
     import onnxruntime as ort
 
     session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
-    ort_diff = float(np.abs(session.run(None, {"input": x.numpy()})[0] - reference).max())
+    outputs = session.run(None, {"input": x.numpy()})
+    ort_diff = max(float(np.abs(o - r).max()) for o, r in zip(outputs, references))
 
     executable, version = ncnn_export.pnnx_command()
     with tempfile.TemporaryDirectory() as tmp:
@@ -78,10 +81,14 @@ def export(name: str, out: Path) -> dict:
         net.opt.num_threads = 1
         net.load_param(str(param))
         net.load_model(str(binary))
+        data = np.ascontiguousarray(x.numpy()[0])  # named: an ncnn.Mat does not keep its array alive
+        mat_in = ncnn.Mat(data)
         ex = net.create_extractor()
-        ex.input(net.input_names()[0], ncnn.Mat(x.numpy()[0].copy()))
-        _, mat = ex.extract(net.output_names()[0])
-        ncnn_diff = float(np.abs(np.array(mat).reshape(reference.shape) - reference).max())
+        ex.input(net.input_names()[0], mat_in)
+        ncnn_diff = 0.0
+        for blob, reference in zip(net.output_names(), references):
+            _, mat = ex.extract(blob)
+            ncnn_diff = max(ncnn_diff, float(np.abs(np.array(mat).reshape(reference.shape) - reference).max()))
     except ImportError:
         pass
     return {
@@ -113,9 +120,9 @@ def main() -> None:
             continue
         info = export(name, out)
         manifest["models"][name] = info
+        diff = info["max_abs_diff_vs_torch"]
         print(f"{name}: {info['parameters'] / 1e6:.3f} M parameters, {info['gmacs']:.3f} GMACs, max diff vs torch "
-              f"onnxruntime {info['max_abs_diff_vs_torch']['onnxruntime']:.2g}, ncnn {info['max_abs_diff_vs_torch']['ncnn_fp32']}",
-              flush=True)  # fmt: skip
+              f"onnxruntime {diff['onnxruntime']:.2g}, ncnn {diff['ncnn_fp32']}", flush=True)  # fmt: skip
         manifest_path.write_text(json.dumps(manifest, indent=1))
 
 

@@ -6,11 +6,13 @@
 # one), read-only /sys, /dev, a tmpfs /tmp, WORKDIR at /check, the tools folder at /opt/speed-tools, and a clean
 # environment. qemu is started explicitly (binfmt would start qemu-user-static, which has no plugin support),
 # from the tools folder with its own x86-64 loader and libraries.
-# Usage: run.sh ROOTFS TOOLS CPU CPUINFO|none WORKDIR MARKS|none [PYTHONPATH_EXTRA|-] COMMAND...
+# INSNMIX_OPTIONS (e.g. dump=/check/dump.txt) adds options to the plugin's. MARKS "ref:/check/FILE" runs qemu's own
+# tests/plugin/insn.c instead (inline counting, its total at exit written to FILE): the reference count.
+# Usage: [INSNMIX_OPTIONS=...] run.sh ROOTFS TOOLS CPU CPUINFO|none WORKDIR MARKS|none PYTHONPATH_EXTRA|- COMMAND...
 set -euo pipefail
 ROOTFS=$1 TOOLS=$2 CPU=$3 CPUINFO=$4 WORKDIR=$5 MARKS=$6 EXTRA=$7
 shift 7
-exec unshare --mount --propagation private --fork -- /bin/bash -c '
+OPTIONS=${INSNMIX_OPTIONS:-} exec unshare --mount --propagation private --fork -- /bin/bash -c '
     set -e
     R=$1 TOOLS=$2 CPU=$3 CPUINFO=$4 WORKDIR=$5 MARKS=$6 EXTRA=$7
     shift 7
@@ -22,7 +24,11 @@ exec unshare --mount --propagation private --fork -- /bin/bash -c '
     mount --bind "$WORKDIR" "$R/check"
     mount --bind -o ro "$TOOLS" "$R/opt/speed-tools"
     plugin=()
-    [ "$MARKS" = none ] || plugin=(-plugin "/opt/speed-tools/insnmix.so,out=$MARKS")
+    case $MARKS in
+        none) ;;
+        ref:*) plugin=(-plugin /opt/speed-tools/insn.so,inline=on -d plugin -D "${MARKS#ref:}") ;;
+        *) plugin=(-plugin "/opt/speed-tools/insnmix.so,out=$MARKS${OPTIONS:+,$OPTIONS}") ;;
+    esac
     env=(QEMU_CPU="$CPU" HOME=/root LANG=C.UTF-8 PATH=/opt/venv/bin:/usr/bin:/bin OMP_NUM_THREADS=1
          PYTHONHASHSEED=0 PYTHONDONTWRITEBYTECODE=1)
     [ "$EXTRA" = - ] || env+=(PYTHONPATH="$EXTRA")

@@ -7,6 +7,7 @@
 # Installs what it needs where it may (root, Debian): qemu-user, dpkg-dev, gcc, libglib2.0-dev, and a deb-src
 # entry for the running suite. The key is the qemu package version and the digest of insnmix.c; a finished
 # folder has a .complete marker. Prints the folder; prints the reason and exits 1 when it cannot build.
+# With ARM_SPEED_NO_INSTALL=1 (the test) it installs nothing and adds no apt source: it names what is missing.
 # Usage: tools.sh CACHE   (CACHE: the ARM cache, e.g. /var/cache/cgtrack-deploy/arm64)
 set -euo pipefail
 CACHE=$1
@@ -18,7 +19,11 @@ command -v qemu-aarch64 >/dev/null || need+=(qemu-user)
 command -v dpkg-source >/dev/null || need+=(dpkg-dev)
 command -v gcc >/dev/null || need+=(gcc)
 pkg-config --exists glib-2.0 2>/dev/null || need+=(libglib2.0-dev pkg-config)
+# the decoder check's second disassembler (qemu 7.2's capstone knows neither fp16 arithmetic nor LSE atomics)
+command -v aarch64-linux-gnu-objdump >/dev/null || need+=(binutils-aarch64-linux-gnu)
+NO_INSTALL=${ARM_SPEED_NO_INSTALL:-0}
 if [ ${#need[@]} -gt 0 ]; then
+    [ "$NO_INSTALL" = 1 ] && no "missing Debian packages: ${need[*]} (scripts/arm_speed.sh installs them)"
     [ "$(id -u)" -eq 0 ] || no "missing ${need[*]} and not root to install them"
     command -v apt-get >/dev/null || no "missing ${need[*]} and no apt-get"
     apt-get update -q >/dev/null 2>&1 || true
@@ -44,6 +49,7 @@ srcver=${srcfull#*:}  # file names carry no epoch
 SRC=$CACHE/speed-tools/src-$srcver
 if [ ! -f "$SRC/.complete" ]; then
     if ! apt-get source --print-uris qemu 2>/dev/null | grep -q "qemu_${srcver}.dsc"; then
+        [ "$NO_INSTALL" = 1 ] && no "no deb-src entry for qemu $srcver (scripts/arm_speed.sh adds one)"
         [ "$(id -u)" -eq 0 ] || no "no deb-src entry for qemu $srcver and not root to add one"
         suite=$(. /etc/os-release && echo "${VERSION_CODENAME:-}")
         [ -n "$suite" ] || no "cannot tell the Debian suite (VERSION_CODENAME) to add a deb-src entry"

@@ -121,6 +121,9 @@ def test_auto_takes_a_reduced_arithmetic_only_with_a_passed_gate_for_it(red_cont
     choice = choose("auto", "ncnn", failed, "fp16")
     assert choice.arithmetic == "fp32"
     assert choice.reason == "its ncnn fp16 gate failed on Cortex-A55: box IoU p5 0.80 < 0.90; drift"
+    # an explicit reduced arithmetic is used whatever the gate said, and its reason states the verdict
+    assert choose("fp16", "ncnn", passed, "fp16") == Choice("fp16", "fp16 asked for (its gate passed on Cortex-A76)")
+    assert choose("fp16", "ncnn", failed, "fp16") == Choice("fp16", "fp16 asked for (its gate FAILED on Cortex-A55)")
 
     # a gate of another runtime, or of another arithmetic, says nothing about this one
     for other in ("openvino fp16", "ncnn bf16"):

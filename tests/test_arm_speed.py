@@ -88,8 +88,9 @@ def _missing() -> str:
         return f"this host is {platform.machine()}; the tool emulates arm64 on x86_64"
     if os.geteuid() != 0:
         return "not root (chroot and mounts)"
-    for tool, package in (("unshare", "util-linux"), ("qemu-aarch64", "qemu-user"), ("gcc", "gcc"),
-                          ("pkg-config", "pkg-config"), (check_dump.OBJDUMP, "binutils-aarch64-linux-gnu")):  # fmt: skip
+    needed = (("unshare", "util-linux"), ("qemu-aarch64", "qemu-user"), ("gcc", "gcc"), ("pkg-config", "pkg-config"),
+              (check_dump.OBJDUMP, "binutils-aarch64-linux-gnu"))  # fmt: skip
+    for tool, package in needed:
         if shutil.which(tool) is None:
             return f"{tool} missing (Debian package {package}; scripts/arm_speed.sh installs it)"
     if not (CACHE / "rootfs-bookworm" / ".complete").is_file():

@@ -60,7 +60,11 @@ def choose(policy: str, runtime: str, contract: ModelContract, reduced: Optional
     if policy != "auto":  # an explicit reduced arithmetic
         if reduced != policy:
             return Choice("fp32", f"{policy} asked for, but {runtime} has no {policy} arithmetic on this CPU")
-        return Choice(policy, f"{policy} asked for (not gated)")
+        record = gate_record(contract, runtime, policy)
+        if record is None:
+            return Choice(policy, f"{policy} asked for (not gated)")
+        verdict = "passed" if record.get("passed") else "FAILED"
+        return Choice(policy, f"{policy} asked for (its gate {verdict} on {record.get('cpu', 'an unnamed CPU')})")
     if reduced is None:
         return Choice("fp32", f"{runtime} has no reduced arithmetic on this CPU")
     record = gate_record(contract, runtime, reduced)

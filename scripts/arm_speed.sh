@@ -6,7 +6,7 @@
 # instructions to milliseconds with its error, and the estimates it gives for CGTrack-T/S/B per runtime and
 # precision (benchmarks/results/arm_speed.{md,json}, docs/arm_speed.md).
 #
-# Not part of .ci/run: a full run emulates for about two hours (scripts/arm/speed/README.md). Everything is cached
+# Not part of .ci/run: a full run emulates for about 100 minutes (docs/arm_speed.md). Everything is cached
 # in the ARM cache ($CGTRACK_ARM_CACHE, default /var/cache/cgtrack-deploy/arm64): the tools, a copy of the ARM
 # check's rootfs (this never writes to the shared one; run scripts/arm_check.sh once first), the exported models
 # and every count, keyed by what it depends on; a second run only fits.

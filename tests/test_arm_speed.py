@@ -8,8 +8,8 @@ on a network of 1x1 convolutions whose multiply-accumulates are known exactly:
 - that two warm calls count the same, and that the fp32 SIMD count grows with the work as the MACs do;
 - the markers against the issue's method, qemu's own tests/plugin/insn.c by difference of whole processes;
 - fp16 arithmetic counted on the A76 (asimdhp) and absent on the A72.
-Elsewhere it skips, naming what is missing. The full calibration run is not part of the suite (~2 h of emulation;
-docs/arm_speed.md). The unit tests of the marks parser and of the fit run everywhere.
+Elsewhere it skips, naming what is missing. The full calibration run is not part of the suite (about 100 minutes
+of emulation; docs/arm_speed.md). The unit tests of the marks parser and of the fit run everywhere.
 """
 
 from __future__ import annotations
@@ -66,6 +66,26 @@ def test_relative_fit_is_non_negative_and_recovers_a_linear_law():
     # a law with a negative part is fitted with non-negative weights only
     w = fit.fit_relative(X, X @ np.array([1.0, -0.3, 0.2]))
     assert (w >= 0).all()
+
+
+def test_estimates_carry_the_bar_of_their_calibration():
+    def run(runtime, total):
+        job = {"part": "cgtrack", "variant": "t", "cpu": "cortex-a76", "runtime": runtime, "precision": "fp32"}
+        counts = {c: 0 for group in fit.GROUPS.values() for c in group}
+        counts["other"] = total
+        return {"job": job, "info": {}, "warm": {"counts": counts, "total": total, "n": 2, "spread": 0.0},
+                "emulation_wall_s": 1.0}  # fmt: skip
+
+    within = {"cortex-a76": {"total": {"leave_one_out": {"worst_abs": 0.29, "median_abs": 0.09}}}}
+    fitted = {"cortex-a76": {"total": np.array([200.0])}}
+    ncnn, ort = fit.estimates([run("ncnn", 5e8), run("onnxruntime", 1e9)], fitted, within, "total", 2.0)
+    assert ncnn["estimate_ms"] == pytest.approx(100.0) and ncnn["error_pct"] == pytest.approx(29.0)
+    assert ort["estimate_ms"] == pytest.approx(200.0) and ort["cross_runtime_factor"] == 2.0
+    assert fit.estimate_text(ncnn) == "emulated estimate 100 ms +- 29 % (median error 9 %)"
+    assert fit.estimate_text(ort).startswith("emulated estimate 200 ms -50 % / +100 %")
+    # without a cross-runtime calibration, only ncnn gets milliseconds
+    _, ort = fit.estimates([run("ncnn", 5e8), run("onnxruntime", 1e9)], fitted, within, "total", None)
+    assert ort["estimate_ms"] is None
 
 
 def test_decoder_check_flags_a_wrong_class():

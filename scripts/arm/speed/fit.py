@@ -274,8 +274,11 @@ def markdown(result) -> str:
     for cpu, kinds in result["within_ncnn"].items():
         for k, v in kinds.items():
             lo = v["leave_one_out"]
+            fitted = _coefficients(k, v["coefficients_ms_per_G"])
+            if "cycles_per_instruction" in v:
+                fitted += f" ({v['cycles_per_instruction']:.2f} cycles per instruction at {CLOCK_GHZ[cpu]} GHz)"
             out.append(_row(f"ncnn, 1 thread, {BOARD[cpu]} ({cpu})", k, lo["n"], pct(lo["median_abs"]),
-                            pct(lo["worst_abs"]), _coefficients(k, v["coefficients_ms_per_G"])))  # fmt: skip
+                            pct(lo["worst_abs"]), fitted))  # fmt: skip
     for k, v in result["across_runtimes"].items():
         if not isinstance(v, dict) or "leave_one_out" not in v:
             continue
@@ -374,8 +377,8 @@ def main() -> None:
                 "loo_errors": dict(zip([p["figure"]["model"] for p in pts], loo(X, y))),
             }
             if kind == "total":
-                # cycles per instruction on the board: ms/G * clock
-                within[cpu][kind]["cycles_per_instruction"] = float(w[0] * CLOCK_GHZ[cpu] / 1e3 * 1e3)
+                # cycles per instruction on the board: ms per G instructions x GHz / 1000
+                within[cpu][kind]["cycles_per_instruction"] = float(w[0] * CLOCK_GHZ[cpu] / 1e3)
         for p in pts:
             result["points"].append({
                 "model": p["figure"]["model"], "cpu": cpu, "runtime": "ncnn", "threads": 1, "ms": p["figure"]["ms"],

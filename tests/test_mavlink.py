@@ -84,6 +84,29 @@ def frame(state, box=None, seq=0, size=(640, 480)):
     return {"seq": seq, "state": state, "box": box, "score": 0.9 if box else None, "size": list(size)}
 
 
+def test_an_undecodable_frame_is_an_error_status_with_its_reason(camera_and_gcs):
+    controller = Controller()
+    controller.frame_size = (640, 480)
+    camera, gcs = camera_and_gcs(controller)
+    assert gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 100) is not None
+    reason = "model.onnx: frame 7: the network returned 256 NaN or infinite value(s) in 'score'; no box"
+    camera.on_record(frame("tracking", [100.0, 50.0, 80.0, 60.0], seq=6))
+    assert gcs.wait("CAMERA_TRACKING_IMAGE_STATUS").tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
+    camera.on_record({**frame("lost", None, seq=7), "error": reason})
+    status = gcs.wait("CAMERA_TRACKING_IMAGE_STATUS")
+    assert status.tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_ERROR
+    assert math.isnan(status.rec_top_x)
+    text = gcs.wait("STATUSTEXT")
+    assert text is not None and text.severity == M.MAV_SEVERITY_WARNING
+    assert text.text == "frame 7: the network returned 256 NaN or infinite "  # cut to the message's 50 characters
+    # the next undecodable frame within a second: its status, not a second warning
+    camera.on_record({**frame("lost", None, seq=8), "error": reason.replace("frame 7", "frame 8")})
+    assert gcs.wait("CAMERA_TRACKING_IMAGE_STATUS").tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_ERROR
+    camera.on_record(frame("tracking", [104.0, 50.0, 80.0, 60.0], seq=9))
+    assert gcs.wait("CAMERA_TRACKING_IMAGE_STATUS").tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
+    assert camera.stats["statustext_sent"] == 1
+
+
 def test_handshake_track_status_stop(camera_and_gcs):
     controller = Controller()
     warnings = []

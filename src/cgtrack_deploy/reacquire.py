@@ -321,15 +321,27 @@ class Reacquirer:
         self.last_similarity = similarity(self.reference, frame, box)
         return self.last_similarity >= floor
 
+    def undecodable(self) -> None:
+        """A frame whose network output could not be decoded (NaN): a low frame while tracking, so that enough of
+        them in a row start the search; nothing changes while lost."""
+        if self.state == TRACKING:
+            self._low_frame()
+
     def _track(self, frame: np.ndarray, locate: Locate, box: Box) -> Tuple[Box, float]:
         found, score = self._call(locate, box, True)
         if score >= self.lost_threshold and self._same_target(frame, found):
             self._low = 0
             self._confident(found)
             return found, score
+        if self._low_frame():
+            return self.last_confident, score
+        return found, score  # still following locally, as the paper's tracker does
+
+    def _low_frame(self) -> bool:
+        """Count a low frame; after policy.lost_after of them in a row, go LOST and plan the search (True)."""
         self._low += 1
         if self._low < self.policy.lost_after:
-            return found, score  # still following locally, as the paper's tracker does
+            return False
         self.state = LOST
         height, width = self.frame_hw
         x, y, w, h = self.last_confident
@@ -341,7 +353,7 @@ class Reacquirer:
             self.reference if self.policy.min_similarity > -1 else None, self.policy.min_similarity
         )
         self._candidate, self._confirmed = None, 0
-        return self.last_confident, score
+        return True
 
     def _search(self, frame: np.ndarray, locate: Locate) -> Tuple[Box, float]:
         assert self._schedule is not None and self._probes is not None, "LOST always has a schedule and probes"

@@ -216,6 +216,14 @@ class Tracker:
         self.timings.frames += 1
         return box, score
 
+    def skip_undecodable(self) -> None:
+        """After track() raised NetworkOutputError: count that frame as one on which the target was not seen (the
+        box stays the last one; with re-acquisition, a low frame). A live loop goes on from here; a file run
+        stops at the error instead."""
+        self.score = None
+        if self._reacquirer is not None:
+            self._reacquirer.undecodable()
+
     def _locate(
         self, frame: np.ndarray, around: Tuple[float, float, float, float], windowed: bool
     ) -> Tuple[Tuple[float, float, float, float], float]:

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Iterator, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
+from ..errors import NetworkOutputError
 from .capture import CaptureThread
 from .records import SCHEMA_VERSION, Record, event_record, frame_record
 from .sources import SourceSpec, parse_source
@@ -82,6 +83,7 @@ class LiveTracker:
         self._just_initialized = False  # the frame a track starts on gets the init box, not a network call
         self.frames_processed = 0
         self.frames_dropped = 0
+        self.frames_undecodable = 0  # frames whose network output held NaN or infinite values
         self.size_changes = 0
 
     @property
@@ -124,6 +126,7 @@ class LiveTracker:
             frames_delivered=self.capture.frames_delivered,
             frames_processed=self.frames_processed,
             frames_dropped=self.frames_dropped,
+            frames_undecodable=self.frames_undecodable,
             read_errors=self.capture.read_errors,
             reconnects=self.capture.reconnects,
             size_changes=self.size_changes,
@@ -152,7 +155,8 @@ class LiveTracker:
         self.frame_size = size
         yield from self._apply_commands(frame)
         tracker = self.tracker
-        box, score, network_ms = None, None, None
+        box, score, network_ms, error = None, None, None, None
+        state = self.state
         if self.state == "idle":
             pass
         elif self._just_initialized:
@@ -160,13 +164,21 @@ class LiveTracker:
             self._just_initialized = False
         else:
             network_before = tracker.timings.network_s
-            box, score = tracker.track(frame)
+            try:
+                box, score = tracker.track(frame)
+                state = self.state = tracker_state(tracker)
+            except NetworkOutputError as e:  # this frame is lost; the track goes on from the last box
+                tracker.skip_undecodable()
+                self.state = tracker_state(tracker)
+                box, score, state, error = None, None, "lost", str(e)
+                self.frames_undecodable += 1
             network_ms = 1e3 * (tracker.timings.network_s - network_before)
-            self.state = tracker_state(tracker)
         self.frame = frame
         self.frames_processed += 1
         self.frames_dropped += dropped
-        yield frame_record(item.seq, item.t_capture, time.time(), dropped, self.state, box, score, size, network_ms)
+        yield frame_record(
+            item.seq, item.t_capture, time.time(), dropped, state, box, score, size, network_ms, error=error
+        )
 
     def _apply_commands(self, frame: np.ndarray) -> Iterator[Record]:
         while True:

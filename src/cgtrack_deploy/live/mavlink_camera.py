@@ -17,8 +17,10 @@ unsigned or wrongly signed messages are counted in `stats` and otherwise ignored
 
 Status, from the records: while tracking ACTIVE with the box (mode RECTANGLE, or POINT with the box's centre
 and half its longer side when the track was started by TRACK_POINT); while lost ACTIVE with NaN coordinates;
-after the track ends one IDLE status, then none. MAV_CMD_SET_MESSAGE_INTERVAL: 0 restores that default, -1
-stops the status, an interval of N us sends it (in every state, IDLE included) at most once per N us.
+on a frame whose network output could not be decoded ERROR with NaN coordinates, and its reason in a STATUSTEXT
+warning (at most one a second); after the track ends one IDLE status, then none. MAV_CMD_SET_MESSAGE_INTERVAL:
+0 restores that default, -1 stops the status, an interval of N us sends it (in every state, IDLE included) at
+most once per N us.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ _MSG_TRACKING_STATUS = 275
 # param index (1-based) of the "target camera id" of each tracking command
 _CAMERA_ID_PARAM = {_TRACK_POINT: 4, _TRACK_RECTANGLE: 5, _STOP_TRACKING: 1}
 _NAN = float("nan")
+WARNING_INTERVAL_S = 1.0
 
 STAT_NAMES = (
     "messages",  # decoded messages received
@@ -63,6 +66,7 @@ STAT_NAMES = (
     "rejected_unsigned",  # with a key: unsigned messages dropped
     "rejected_signature",  # with a key: wrongly signed (or replayed) messages dropped
     "status_sent",  # CAMERA_TRACKING_IMAGE_STATUS messages sent
+    "statustext_sent",  # STATUSTEXT warnings sent (a frame whose network output could not be decoded)
     "errors",  # unexpected exceptions in the receive thread (it keeps running)
 )
 
@@ -116,6 +120,7 @@ class MavlinkCamera(ThreadService):
         self._mode = commands.RECTANGLE
         self._interval_us: Optional[float] = None  # None: default (every frame while a track is active)
         self._last_status = -math.inf
+        self._last_warning = -math.inf
         self._was_active = False
         self._latest: Optional[Dict[str, Any]] = None
         self._started = time.monotonic()
@@ -206,6 +211,8 @@ class MavlinkCamera(ThreadService):
         self._was_active = active
         if due:
             self._send_status(record)
+        if record.get("error"):
+            self._warn(record["error"])
 
     def _send_status(self, record: Optional[Dict[str, Any]]) -> None:
         m = self._m
@@ -215,7 +222,10 @@ class MavlinkCamera(ThreadService):
         if state == "idle":
             status, mode, data = m.CAMERA_TRACKING_STATUS_FLAGS_IDLE, m.CAMERA_TRACKING_MODE_NONE, 0
         else:
-            status, data = m.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, m.CAMERA_TRACKING_TARGET_DATA_IN_STATUS
+            # a frame whose network output could not be decoded: ERROR for that frame, the track stays active
+            error = record is not None and record.get("error")
+            status = m.CAMERA_TRACKING_STATUS_FLAGS_ERROR if error else m.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
+            data = m.CAMERA_TRACKING_TARGET_DATA_IN_STATUS
             point_mode = self._mode == commands.POINT
             mode = m.CAMERA_TRACKING_MODE_POINT if point_mode else m.CAMERA_TRACKING_MODE_RECTANGLE
             size = self._size(record)
@@ -229,6 +239,17 @@ class MavlinkCamera(ThreadService):
         self._send(m.MAVLink_camera_tracking_image_status_message(status, mode, data, *point, *rect, 0))
         self._last_status = time.monotonic()
         self._stats["status_sent"] += 1
+
+    def _warn(self, reason: str) -> None:
+        """The reason of a lost frame as a STATUSTEXT warning, at most one per WARNING_INTERVAL_S (the text is cut
+        to the message's 50 characters; the JSON-lines record has all of it)."""
+        now = time.monotonic()
+        if now - self._last_warning < WARNING_INTERVAL_S:
+            return
+        self._last_warning = now
+        text = reason.split(": ", 1)[-1]  # without the model's path, which says little in 50 characters
+        self._send(self._m.MAVLink_statustext_message(self._m.MAV_SEVERITY_WARNING, text.encode()[:50]))
+        self._stats["statustext_sent"] += 1
 
     def _size(self, record: Optional[Dict[str, Any]]) -> Optional[Tuple[int, int]]:
         size: Optional[Sequence[int]] = record.get("size") if record is not None else None

@@ -45,11 +45,15 @@ def frame_record(
     score: Optional[float],
     size: Sequence[int],
     network_ms: Optional[float] = None,
+    error: Optional[str] = None,
 ) -> Record:
-    """The record of one processed frame; `box` is published only while tracking."""
+    """The record of one processed frame; `box` is published only while tracking. `error` says why the frame
+    gave no box (a network output that could not be decoded); the record then has state "lost"."""
     if state not in STATES:
         raise ValueError(f"state {state!r}: expected one of {', '.join(STATES)}")
-    return {
+    if error is not None and state != "lost":
+        raise ValueError(f"a frame with an error is lost, not {state!r}")
+    record = {
         "seq": int(seq),
         "t_capture": round(t_capture, 6),
         "t_result": round(t_result, 6),
@@ -61,6 +65,9 @@ def frame_record(
         "size": [int(size[0]), int(size[1])],
         "network_ms": _number(network_ms, 3),
     }
+    if error is not None:
+        record["error"] = error
+    return record
 
 
 def event_record(name: str, t: float, **fields: Any) -> Record:

@@ -50,6 +50,7 @@ class LiveSummary:
     stop_reason: str = ""
     read_errors: int = 0
     reconnects: int = 0
+    frames_undecodable: int = 0
 
     def lines(self) -> List[str]:
         lines = [
@@ -62,6 +63,11 @@ class LiveSummary:
             lines.append(f"capture-to-result latency: p50 {p50:.1f} ms, p95 {p95:.1f} ms; processed fps {fps:.1f}")
         if self.network_ms:
             lines.append(f"network: p50 {float(np.median(self.network_ms)):.1f} ms per frame")
+        if self.frames_undecodable:
+            lines.append(
+                f"network: {self.frames_undecodable} frame(s) lost to outputs that could not be decoded "
+                "(NaN or infinite; each named in its record)"
+            )
         if self.read_errors or self.reconnects:
             lines.append(f"source: {self.read_errors} failed reads, {self.reconnects} reconnects")
         return lines
@@ -184,6 +190,7 @@ def _summarise(summary: LiveSummary, stop: Record) -> None:
     summary.frames_dropped = stop["frames_dropped"]
     summary.read_errors = stop["read_errors"]
     summary.reconnects = stop["reconnects"]
+    summary.frames_undecodable = stop["frames_undecodable"]
 
 
 def quiet_decoder_logs() -> None:

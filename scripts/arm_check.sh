@@ -11,8 +11,8 @@
 #   - cgtrack-bench on the red-blob model under onnxruntime, OpenVINO and ncnn: CPU model from the part number,
 #     features, the emulation label, which reduced arithmetics ran, the fastest backend that passed its gate; on
 #     cortex-a76 with --gate, which measures the ncnn fp16 and OpenVINO f16 gates and records them in the files.
-# Two CPUs run at a time (the host has two cores): cortex-a76, and cortex-a72 then max. The pairs that compute in
-# fp16 run on cortex-a72 and cortex-a76 only (FULL_CPUS, below).
+# Two CPUs run at a time (the host has two cores): cortex-a76, and cortex-a72 then max. ncnn's fp16 pair runs on
+# cortex-a72 and cortex-a76 only (FULL_CPUS, below); OpenVINO's runs on all three.
 # The rootfs and the dependency wheels are cached in $CGTRACK_ARM_CACHE, the exported models in its parent
 # folder (each rebuilt when missing). Where it cannot run (not root, no binfmt_misc, ...) it says why and exits 0.
 set -euo pipefail
@@ -23,11 +23,11 @@ CPUS=${ARM_CPUS:-cortex-a72 cortex-a76 max}
 CHECKPOINT=${CGTRACK_CHECKPOINT:-$(cd .. && pwd)/shared/models/cgtrack_t_synth.pth}
 FRAMES=${ARM_FRAMES:-4}  # frame 0 initialises: 3 tracking steps per model
 GATED_CPU=${ARM_GATED_CPU:-cortex-a76}  # the CPU whose bench runs --gate
-# The pairs that compute in fp16 where the CPU has it take ~4.5 min each under emulation (qemu's fp16 is software
-# floating point); they run on these CPUs only: cortex-a76 computes them in fp16, cortex-a72 (no fp16 arithmetic)
-# in fp32. max has the A76's fp16 instructions and runs every other pair.
+# A pair that computes in fp16 where the CPU has it takes ~4.5 min under emulation (qemu's fp16 is software
+# floating point). ncnn's fp16 pair runs on these CPUs only: cortex-a76 computes it in fp16, cortex-a72 (no fp16
+# arithmetic) in fp32; max has the A76's fp16 instructions. OpenVINO's own choice runs on every CPU, max included.
 FULL_CPUS=${ARM_FULL_CPUS:-cortex-a72 cortex-a76}
-SLOW_PAIRS=(openvino ncnn_fp16)
+SLOW_PAIRS=(ncnn_fp16)
 declare -A EXPECTED_MODEL=([cortex-a72]=Cortex-A72 [cortex-a76]=Cortex-A76 [max]="QEMU max")
 
 if ! reason=$(bash scripts/arm/preflight.sh); then

@@ -1,9 +1,11 @@
 """Live view for the operator: the processed frames with the box as MJPEG, and a status page, over HTTP.
 
 `PreviewServer` serves `/` (a self-contained page), `/stream.mjpg` (multipart/x-mixed-replace JPEGs) and
-`/status.json` (the latest frame record, the latest event, fps and drop rate over the last seconds). The
-tracking loop only hands over references (`publish`, `publish_event`); drawing and JPEG encoding happen in the
-HTTP threads, only while a stream client is connected, once per new frame whatever the number of clients.
+`/status.json` (the latest frame record, the latest event, fps and drop rate over the last seconds). Given a
+controller (the LiveTracker), it also takes the page's commands, POST /track and /stop (live/preview_control.py),
+which need a token when the server listens on a non-loopback address. The tracking loop only hands over
+references (`publish`, `publish_event`); drawing and JPEG encoding happen in the HTTP threads, only while a
+stream client is connected, once per new frame whatever the number of clients.
 """
 
 from __future__ import annotations
@@ -12,19 +14,21 @@ import collections
 import errno
 import ipaddress
 import json
+import secrets
 import socket
 import sys
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any, Callable, Deque, Dict, Optional, Tuple
-from urllib.parse import urlsplit
+from urllib.parse import parse_qs, urlsplit
 
 import cv2
 import numpy as np
 
 from ..errors import FrameError, PreviewError
 from ..video_io import draw_box
+from . import preview_control
 
 DEFAULT_HOST = "127.0.0.1"
 BOUNDARY = "cgtrackframe"
@@ -184,6 +188,30 @@ class _Handler(BaseHTTPRequestHandler):
         except (OSError, ValueError):
             self.close_connection = True  # the client went away (or a record held NaN): nothing to tell it
 
+    def do_POST(self) -> None:
+        url = urlsplit(self.path)
+        try:
+            code, reply = self._command(url.path, parse_qs(url.query))
+            self._send(code, "application/json", json.dumps(reply).encode("utf-8"))
+        except OSError:
+            self.close_connection = True
+
+    def _command(self, path: str, query: Dict[str, list]) -> preview_control.Reply:
+        server = self.server
+        if path not in preview_control.PATHS or server.controller is None:
+            self.close_connection = True  # the body is left unread
+            return 404, {"result": "error", "reason": f"no command at {path}"}
+        if not preview_control.token_ok(server.token, self.headers.get(preview_control.TOKEN_HEADER), query):
+            self.close_connection = True
+            return 403, {"result": "error", "reason": "control needs the token printed when the preview started"}
+        message, error = preview_control.read_command(
+            self.headers.get("Content-Type", ""), self.headers.get("Content-Length"), self.rfile.read
+        )
+        if message is None:
+            self.close_connection = True
+            return error
+        return preview_control.apply(path, message, server.controller)
+
     def _send(self, code: int, content_type: str, body: bytes) -> None:
         self.send_response(code)
         self.send_header("Content-Type", content_type)
@@ -215,6 +243,9 @@ class _Handler(BaseHTTPRequestHandler):
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
     block_on_close = False  # stop() wakes and joins the client threads itself, with a time limit
+
+    controller: Any = None  # the LiveTracker the page's commands go to; None: no commands
+    token: Optional[str] = None  # what a command must carry; None: none needed
 
     def __init__(
         self, address: Tuple[str, int], latest: _Latest, min_interval: float, warn: Optional[Callable[[str], None]]
@@ -261,9 +292,12 @@ class _Server(ThreadingHTTPServer):
 class PreviewServer:
     """HTTP live view on host:port (port 0: any free port); a context manager that starts and stops it.
 
-    `warn(line)` receives the one-line warning that a non-loopback bind is reachable from other machines
-    (also kept in `.warning`). `stream_fps` caps the JPEGs sent per second to each client (None: every frame),
-    so the preview never takes the tracker's cores; `quality` is the JPEG quality.
+    `controller` (a LiveTracker, or anything with live/commands.py's Controller interface) lets the page start
+    and stop tracks. On a non-loopback address the commands need `token` (a random one when None, in
+    `.token`), and `warn(line)` receives the one-line warning that the server is reachable from other machines,
+    with the page's URL holding the token (also kept in `.warning`). `stream_fps` caps the JPEGs sent per
+    second to each client (None: every frame), so the preview never takes the tracker's cores; `quality` is the
+    JPEG quality.
     """
 
     def __init__(
@@ -275,9 +309,13 @@ class PreviewServer:
         quality: int = 80,
         fps_window: float = 2.0,
         clock: Callable[[], float] = time.time,
+        controller: Optional[Any] = None,
+        token: Optional[str] = None,
     ):
         self.host, self.port = host, int(port)
         self.warn = warn
+        self.controller = controller
+        self.token = token
         self.warning: Optional[str] = None
         self._latest = _Latest(int(quality), float(fps_window), clock)
         self._min_interval = 1.0 / stream_fps if stream_fps else 0.0
@@ -303,11 +341,17 @@ class PreviewServer:
             raise PreviewError(f"preview {where}: cannot listen there ({e.strerror or e})") from None
         host, port = self._server.server_address[:2]
         self.host, self.port = str(host), int(port)
+        if not is_loopback(self.host) and self.token is None:
+            self.token = secrets.token_urlsafe(16)
+        self._server.controller = self.controller
+        self._server.token = None if is_loopback(self.host) else self.token
         self._latest.closed.clear()
         self._thread = threading.Thread(target=self._server.serve_forever, name="cgtrack-preview-http", daemon=True)
         self._thread.start()
         if not is_loopback(self.host):
             self.warning = f"preview {self.url} is reachable from other machines on the network, unauthenticated"
+            if self.controller is not None:
+                self.warning += f"; the tracker's controls need its token: {self.url}?token={self.token}"
             if self.warn is not None:
                 self.warn(self.warning)
         return self
@@ -357,18 +401,24 @@ PAGE = """<!DOCTYPE html>
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <style>
 body { margin: 0; background: #111; color: #ddd; font: 15px/1.4 monospace; }
-#status { padding: 6px 10px; white-space: pre-wrap; }
-#view { display: block; max-width: 100%; }
-.tracking { color: #3f3; } .lost { color: #f44; } .idle { color: #aaa; } .stale { color: #fb3; }
+#status, #controls { padding: 6px 10px; white-space: pre-wrap; }
+#stage { position: relative; display: inline-block; }
+#view { display: block; max-width: 100%; cursor: crosshair; user-select: none; }
+#band { position: absolute; border: 1px dashed #ff0; display: none; pointer-events: none; }
+.tracking, .accepted { color: #3f3; } .lost, .denied, .error { color: #f44; } .idle { color: #aaa; }
+.stale, .temporarily_rejected { color: #fb3; }
 </style></head><body>
 <div id="status"><span id="state">waiting for the first frame</span> <span id="fps"></span>
 <span id="latency"></span> <span id="drops"></span> <span id="score"></span> <span id="seq"></span>
-<span id="event"></span></div>
-<img id="view" alt="tracker view">
+<span id="box"></span> <span id="event"></span></div>
+<div id="controls"><button id="stop" type="button">Stop</button>
+drag a rectangle or click the target to track it <span id="answer"></span></div>
+<div id="stage"><img id="view" alt="tracker view" draggable="false"><div id="band"></div></div>
 <script>
 "use strict";
 const $ = (id) => document.getElementById(id);
-const view = $("view");
+const view = $("view"), band = $("band");
+const token = new URLSearchParams(location.search).get("token") || "";
 function connect() { view.src = "/stream.mjpg?t=" + Date.now(); }
 view.onerror = () => setTimeout(connect, 1000);
 function show(s) {
@@ -381,6 +431,7 @@ function show(s) {
       : r.latency_ms.toFixed(0) + " ms");
     $("score").textContent = "score " + (r.score === null || r.score === undefined ? "-" : r.score.toFixed(2));
     $("seq").textContent = "seq " + r.seq;
+    $("box").textContent = "box " + (r.box ? r.box.map((v) => v.toFixed(1)).join(",") : "-");
   }
   $("fps").textContent = s.fps.toFixed(1) + " fps";
   $("drops").textContent = "drops " + (100 * s.drop_rate).toFixed(1) + "% (" + s.dropped + " total)";
@@ -397,6 +448,55 @@ async function poll() {
   }
   setTimeout(poll, 500);
 }
+async function command(what, path, body) {
+  const answer = $("answer");
+  answer.textContent = what + ": sent";
+  answer.className = "";
+  try {
+    const reply = await fetch(path, {method: "POST", cache: "no-store", body: JSON.stringify(body),
+      headers: {"Content-Type": "application/json", "X-Cgtrack-Token": token}});
+    const r = await reply.json();
+    answer.textContent = what + ": " + r.result + (r.reason ? " (" + r.reason + ")" : "");
+    answer.className = r.result;
+  } catch (err) {
+    answer.textContent = what + ": no answer from the preview server";
+    answer.className = "error";
+  }
+}
+// A press on the view starts a drag; a release within a few pixels of it is a click on a point.
+let press = null;
+function normalised(e) {
+  const area = view.getBoundingClientRect();
+  return [(e.clientX - area.left) / area.width, (e.clientY - area.top) / area.height];
+}
+view.addEventListener("mousedown", (e) => {
+  if (e.button !== 0) return;
+  e.preventDefault();
+  press = {x: e.clientX, y: e.clientY, at: normalised(e)};
+});
+window.addEventListener("mousemove", (e) => {
+  if (!press) return;
+  const area = $("stage").getBoundingClientRect();
+  band.style.left = (Math.min(press.x, e.clientX) - area.left) + "px";
+  band.style.top = (Math.min(press.y, e.clientY) - area.top) + "px";
+  band.style.width = Math.abs(e.clientX - press.x) + "px";
+  band.style.height = Math.abs(e.clientY - press.y) + "px";
+  band.style.display = "block";
+});
+window.addEventListener("mouseup", (e) => {
+  if (!press || e.button !== 0) return;
+  const start = press.at, end = normalised(e);
+  const click = Math.abs(e.clientX - press.x) < 4 && Math.abs(e.clientY - press.y) < 4;
+  press = null;
+  band.style.display = "none";
+  if (click) {
+    command("track point", "/track", {mode: "point", x: start[0], y: start[1], radius: 0});
+  } else {
+    command("track rectangle", "/track", {mode: "rectangle", x0: Math.min(start[0], end[0]),
+      y0: Math.min(start[1], end[1]), x1: Math.max(start[0], end[0]), y1: Math.max(start[1], end[1])});
+  }
+});
+$("stop").addEventListener("click", () => command("stop", "/stop", {}));
 // The stream starts after the load event: a never-ending image would otherwise keep the page loading.
 window.addEventListener("load", () => { connect(); poll(); });
 </script></body></html>

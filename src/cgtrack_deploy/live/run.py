@@ -210,7 +210,7 @@ def _open_links(stack: contextlib.ExitStack, links: LinkOptions, live, warn, not
         from .preview import PreviewServer, parse_preview_address
 
         host, port = parse_preview_address(links.preview)
-        preview = stack.enter_context(PreviewServer(host, port, warn=warn))
+        preview = stack.enter_context(PreviewServer(host, port, warn=warn, controller=live))
         note(f"preview: {preview.url}")
 
         def show(record: Record) -> None:

@@ -4,6 +4,10 @@ command semantics of live/commands.py, the token a non-loopback bind asks for, a
 from __future__ import annotations
 
 import json
+import os
+import signal
+import socket
+import time
 import urllib.error
 import urllib.request
 
@@ -11,7 +15,10 @@ import pytest
 
 from cgtrack_deploy.live.preview import PreviewServer
 from cgtrack_deploy.live.preview_control import MAX_BODY, TOKEN_HEADER
-from helpers.live import RecordingController
+from cgtrack_deploy.synthetic import make_clip
+from helpers.cdp import Browser
+from helpers.geometry import iou_xywh
+from helpers.live import RecordingController, events, frame_records, read_jsonl, write_clip
 
 FRAME = (320, 240)
 TIMEOUT = 5.0
@@ -123,3 +130,137 @@ def test_non_loopback_commands_need_the_printed_token_and_viewing_does_not():
     assert f"{server.url}?token={token}" in lines[0]
     with PreviewServer("0.0.0.0", 0, controller=controller) as other:
         assert other.token and other.token != token, "a token is drawn at random for each start"
+
+
+# --- headless Chromium, real mouse events, a real run -------------------------------------------------------------
+
+CHROMIUM = "/usr/bin/chromium"
+CLIP_FPS = 15.0  # the file source plays at this rate; slow enough that a target seen is still there when acted on
+RUN_SECONDS = 60.0  # the whole test stays under this: the run is stopped, the clip would end it at 30 s
+
+
+def latest_record(port):
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/status.json", timeout=TIMEOUT) as reply:
+        return json.load(reply).get("record") or {}
+
+
+def page_view(browser):
+    """What the page shows: its status spans, its answer, and where the view and the Stop button are."""
+    script = """(() => {
+      const t = (id) => document.getElementById(id).textContent;
+      const at = (id) => { const r = document.getElementById(id).getBoundingClientRect();
+                           return [r.left, r.top, r.width, r.height]; };
+      return {state: t("state"), seq: t("seq"), box: t("box"), answer: t("answer"),
+              answer_class: document.getElementById("answer").className, view: at("view"), stop: at("stop")};
+    })()"""
+    shown = browser.evaluate(script)
+    shown["seq"] = int(shown["seq"].split()[1]) if shown["seq"].startswith("seq ") else None
+    text = shown["box"].split(" ", 1)[-1]
+    shown["box"] = [float(v) for v in text.split(",")] if shown["box"].startswith("box ") and text != "-" else None
+    return shown
+
+
+@pytest.mark.skipif(not os.access(CHROMIUM, os.X_OK), reason=f"{CHROMIUM} not found (Debian package chromium)")
+def test_chromium_mouse_starts_and_stops_tracks_of_a_live_run(red_onnx, tmp_path):
+    from helpers.hostile import start_cli, wait_for  # onnx, as red_onnx
+
+    frames, gt = make_clip(
+        int(30 * CLIP_FPS), seed=5, size=(FRAME[1], FRAME[0]), target="red", target_size=(44, 34),
+        scale_range=(0.9, 1.1), occlusion=False, pan=False, speed=0.4,
+    )  # fmt: skip
+    path = write_clip(tmp_path / "clip.avi", frames, CLIP_FPS)
+    jsonl = tmp_path / "track.jsonl"
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    process = start_cli(
+        "cgtrack_deploy.track_cli",
+        [red_onnx, "--source", path, "--preview", f"127.0.0.1:{port}", "--threads", 1, "--jsonl", jsonl],
+    )
+    deadline = time.monotonic() + RUN_SECONDS
+
+    def frames_flowing():
+        try:
+            return latest_record(port).get("seq", -1) >= 0
+        except OSError:
+            return False
+
+    def on_view(browser, x, y):
+        left, top, width, height = page_view(browser)["view"]
+        return left + x * width / FRAME[0], top + y * height / FRAME[1]
+
+    def now_and_soon():
+        """The target's box a few frames after the newest one the run has processed."""
+        return gt[min(len(gt) - 1, latest_record(port)["seq"] + 3)]
+
+    def answered(browser, what):
+        assert wait_for(lambda: page_view(browser)["answer"] not in ("", f"{what}: sent"), 5), page_view(browser)
+        return page_view(browser)["answer"]
+
+    def follows(browser, since_seq):
+        """The page's box over the next seconds, each against the ground truth of the frame it names."""
+        ious = []
+        until = time.monotonic() + 3.0
+        while time.monotonic() < until:
+            shown = page_view(browser)
+            if shown["seq"] is not None and shown["seq"] > since_seq + 2 and shown["box"] is not None:
+                assert shown["state"].startswith("state tracking"), shown
+                ious.append(iou_xywh(shown["box"], gt[shown["seq"]]))
+            time.sleep(0.25)
+        assert len(ious) >= 3 and min(ious) > 0.5, ious
+
+    def stop(browser):
+        left, top, width, height = page_view(browser)["stop"]
+        browser.click((left + width / 2, top + height / 2))
+        assert answered(browser, "stop") == "stop: accepted"
+        assert wait_for(lambda: page_view(browser)["state"].startswith("state idle"), 5), page_view(browser)
+        assert page_view(browser)["box"] is None
+
+    try:
+        assert wait_for(frames_flowing, 30, process), "the run served no frame"
+        with Browser(CHROMIUM, tmp_path / "profile", f"http://127.0.0.1:{port}/") as browser:
+            assert wait_for(lambda: browser.evaluate("document.getElementById('stop') !== null"), 10), "no page"
+            assert wait_for(lambda: page_view(browser)["view"][2] == FRAME[0], 10), "the page shows no frame"
+            assert page_view(browser)["state"].startswith("state idle")
+
+            x, y, w, h = now_and_soon()  # a drag over the target, a few pixels loose
+            since = latest_record(port)["seq"]
+            dragged = (x - 4, y - 4, w + 8, h + 8)
+            browser.drag(on_view(browser, x - 4, y - 4), on_view(browser, x + w + 4, y + h + 4))
+            assert answered(browser, "track rectangle") == "track rectangle: accepted"
+            assert page_view(browser)["answer_class"] == "accepted"
+            follows(browser, since)
+            stop(browser)
+
+            x, y, w, h = now_and_soon()  # a click on its centre
+            since = latest_record(port)["seq"]
+            clicked = (x + w / 2, y + h / 2)
+            browser.click(on_view(browser, *clicked))
+            assert answered(browser, "track point") == "track point: accepted"
+            follows(browser, since)
+
+            x, y, w, h = now_and_soon()  # a drag smaller than the model's smallest box
+            browser.drag(on_view(browser, x + 10, y + 10), on_view(browser, x + 17, y + 17))
+            answer = answered(browser, "track rectangle")
+            assert answer.startswith("track rectangle: denied (") and "minimum box side" in answer, answer
+            assert page_view(browser)["answer_class"] == "denied"
+            browser.drag(on_view(browser, x, y), on_view(browser, FRAME[0] + 40, y + h))  # released off the image
+            answer = answered(browser, "track rectangle")
+            assert answer.startswith("track rectangle: denied (") and "outside the frame" in answer, answer
+            stop(browser)
+        assert time.monotonic() < deadline, "the test ran longer than it may"
+        process.send_signal(signal.SIGTERM)
+        _, stderr = process.communicate(timeout=30)
+    finally:
+        process.kill()
+        process.wait()
+    assert "Traceback" not in stderr
+    records = read_jsonl(jsonl)
+    starts = events(records, "track_start")
+    assert [r["by"] for r in starts] == ["preview", "preview"]
+    assert starts[0]["box"] == pytest.approx(dragged, abs=1.5), "the run tracks another rectangle than the one drawn"
+    x, y, w, h = starts[1]["box"]  # a point is passed on as it is, or as a box around it (its size aside)
+    centre = starts[1]["point"] if "point" in starts[1] else (x + w / 2, y + h / 2)
+    assert centre == pytest.approx(clicked, abs=1.5), "the run tracks another point than the one clicked"
+    assert [r["by"] for r in events(records, "track_stop")] == ["preview", "preview"]
+    assert all(r["state"] == "idle" for r in frame_records(records)[-3:])

@@ -264,3 +264,44 @@ def test_chromium_mouse_starts_and_stops_tracks_of_a_live_run(red_onnx, tmp_path
     assert centre == pytest.approx(clicked, abs=1.5), "the run tracks another point than the one clicked"
     assert [r["by"] for r in events(records, "track_stop")] == ["preview", "preview"]
     assert all(r["state"] == "idle" for r in frame_records(records)[-3:])
+
+
+def test_a_run_on_a_non_loopback_address_prints_the_token_its_controls_need(red_onnx, tmp_path):
+    import re
+    import threading
+
+    from helpers.hostile import start_cli, wait_for  # onnx, as red_onnx
+
+    frames, _ = make_clip(int(20 * CLIP_FPS), seed=6, size=(FRAME[1], FRAME[0]), target="red")
+    path = write_clip(tmp_path / "clip.avi", frames, CLIP_FPS)
+    with socket.socket() as probe:
+        probe.bind(("0.0.0.0", 0))
+        port = probe.getsockname()[1]
+    process = start_cli(
+        "cgtrack_deploy.track_cli", [red_onnx, "--source", path, "--preview", f"0.0.0.0:{port}", "--threads", 1]
+    )
+    lines = []
+    reader = threading.Thread(target=lambda: lines.extend(process.stderr), daemon=True)  # ends with the process
+    reader.start()
+    local = f"http://127.0.0.1:{port}/"  # bound to every address, reached on this machine only
+    try:
+        assert wait_for(lambda: any("token=" in line for line in lines), 30, process), lines
+        warning = next(line for line in lines if "token=" in line)
+        assert "warning" in warning and "other machines" in warning, warning
+        token = re.search(rf"http://0\.0\.0\.0:{port}/\?token=(\S+)", warning).group(1)
+        assert wait_for(lambda: latest_record(port).get("seq", -1) >= 0, 30, process)
+        code, reply = post(local + "stop", {})
+        assert code == 403 and "token" in one_line_error(reply)
+        assert post(local + "stop", {}, headers={TOKEN_HEADER: token}) == (
+            200, {"result": "accepted", "reason": "", "box": None}
+        )  # fmt: skip
+        with urllib.request.urlopen(local + "stream.mjpg", timeout=TIMEOUT) as stream:
+            assert stream.headers["Content-Type"].startswith("multipart/x-mixed-replace")
+            assert b"image/jpeg" in stream.read(200)
+        process.send_signal(signal.SIGTERM)
+        process.wait(timeout=30)
+    finally:
+        process.kill()
+        process.wait()
+    reader.join(5)
+    assert not any("Traceback" in line for line in lines)

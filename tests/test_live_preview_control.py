@@ -136,7 +136,7 @@ def test_non_loopback_commands_need_the_printed_token_and_viewing_does_not():
 
 CHROMIUM = "/usr/bin/chromium"
 CLIP_FPS = 15.0  # the file source plays at this rate; slow enough that a target seen is still there when acted on
-RUN_SECONDS = 60.0  # the whole test stays under this: the run is stopped, the clip would end it at 30 s
+RUN_SECONDS = 60.0  # the whole test stays under this: the run is stopped, the clip would end it at 40 s
 
 
 def latest_record(port):
@@ -165,7 +165,7 @@ def test_chromium_mouse_starts_and_stops_tracks_of_a_live_run(red_onnx, tmp_path
     from helpers.hostile import start_cli, wait_for  # onnx, as red_onnx
 
     frames, gt = make_clip(
-        int(30 * CLIP_FPS), seed=5, size=(FRAME[1], FRAME[0]), target="red", target_size=(44, 34),
+        int(40 * CLIP_FPS), seed=5, size=(FRAME[1], FRAME[0]), target="red", target_size=(44, 34),
         scale_range=(0.9, 1.1), occlusion=False, pan=False, speed=0.4,
     )  # fmt: skip
     path = write_clip(tmp_path / "clip.avi", frames, CLIP_FPS)

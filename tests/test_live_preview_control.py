@@ -101,6 +101,18 @@ def test_malformed_commands_are_refused_with_a_reason():
     assert controller.calls == []
 
 
+def test_without_a_token_only_pages_of_this_machine_may_command():
+    controller = RecordingController(frame_size=FRAME)
+    with PreviewServer(controller=controller) as server:
+        for host in ("evil.example", f"evil.example:{server.port}", "10.0.0.5", "[fe80::1]:80", ""):
+            code, reply = post(server.url + "stop", {}, headers={"Host": host})
+            assert code == 403 and "this machine" in one_line_error(reply), host
+        assert controller.calls == [], "a page of another site, its name rebound to 127.0.0.1, commanded the tracker"
+        for host in (f"localhost:{server.port}", f"127.0.0.1:{server.port}", "[::1]:80", "app.localhost"):
+            assert post(server.url + "stop", {}, headers={"Host": host})[0] == 200, host
+    assert len(controller.calls) == 4
+
+
 def test_without_a_controller_there_is_nothing_to_post_to():
     with PreviewServer() as server:
         code, reply = post(server.url + "stop", {})
@@ -288,7 +300,7 @@ def test_a_run_on_a_non_loopback_address_prints_the_token_its_controls_need(red_
         assert wait_for(lambda: any("token=" in line for line in lines), 30, process), lines
         warning = next(line for line in lines if "token=" in line)
         assert "warning" in warning and "other machines" in warning, warning
-        token = re.search(rf"http://0\.0\.0\.0:{port}/\?token=(\S+)", warning).group(1)
+        token = re.search(rf"http://0\.0\.0\.0:{port}/\?token=([\w-]+)", warning).group(1)
         assert wait_for(lambda: latest_record(port).get("seq", -1) >= 0, 30, process)
         code, reply = post(local + "stop", {})
         assert code == 403 and "token" in one_line_error(reply)

@@ -204,6 +204,9 @@ class _Handler(BaseHTTPRequestHandler):
         if not preview_control.token_ok(server.token, self.headers.get(preview_control.TOKEN_HEADER), query):
             self.close_connection = True
             return 403, {"result": "error", "reason": "control needs the token printed when the preview started"}
+        if server.token is None and not preview_control.local_host(self.headers.get("Host")):
+            self.close_connection = True  # a page of another site, its name rebound to this machine's address
+            return 403, {"result": "error", "reason": "without a token, control is only for pages on this machine"}
         message, error = preview_control.read_command(
             self.headers.get("Content-Type", ""), self.headers.get("Content-Length"), self.rfile.read
         )
@@ -351,7 +354,7 @@ class PreviewServer:
         if not is_loopback(self.host):
             self.warning = f"preview {self.url} is reachable from other machines on the network, unauthenticated"
             if self.controller is not None:
-                self.warning += f"; the tracker's controls need its token: {self.url}?token={self.token}"
+                self.warning += f" (the stream; the tracker's controls need the token: {self.url}?token={self.token})"
             if self.warn is not None:
                 self.warn(self.warning)
         return self

@@ -7,7 +7,8 @@
 Coordinates are normalised to the frame, and the checks are live/commands.py's, as for MAVLink and the JSON
 control channel. The reply is {"result": ..., "reason": ..., "box": [x, y, w, h] or null} (and "point":
 [x, y, radius] in pixels when the command's Decision holds one), with status 200 whatever the result. A
-malformed request gets 400, a missing or wrong token 403, each with a one-line reason. A body must be declared
+malformed request gets 400, a missing or wrong token 403, each with a one-line reason; without a token (a
+loopback bind), a request whose Host is not this machine's gets 403 too (DNS rebinding). A body must be declared
 application/json: a page on another site cannot then post here without a CORS preflight, which this server
 does not grant.
 """
@@ -15,6 +16,7 @@ does not grant.
 from __future__ import annotations
 
 import hmac
+import ipaddress
 import json
 from typing import Any, Dict, Mapping, Optional, Tuple
 
@@ -38,6 +40,21 @@ def token_ok(expected: Optional[str], header: Optional[str], query: Mapping[str,
         return True
     given = header or (query.get("token") or [""])[0]
     return hmac.compare_digest(str(given).encode("utf-8"), expected.encode("utf-8"))
+
+
+def local_host(host_header: Optional[str]) -> bool:
+    """Whether a request's Host names this machine (localhost or a loopback address, any port)."""
+    host = (host_header or "").strip().lower()
+    if host.startswith("["):
+        host = host[1 : host.find("]")] if "]" in host else ""
+    else:
+        host = host.rpartition(":")[0] if ":" in host else host
+    if host == "localhost" or host.endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def read_command(content_type: str, length_text: Optional[str], body_reader) -> Tuple[Optional[Dict], Reply]:

@@ -66,7 +66,8 @@ def test_track_stop_and_status(channel_and_client):
     assert controller.calls == [("init", (160.0, 120.0, 160.0, 240.0), "control")]
 
     reply = client.ask({"cmd": "track_point", "x": 0.5, "y": 0.5, "radius": 0.05})
-    assert reply["result"] == "accepted" and reply["box"] == [288.0, 208.0, 64.0, 64.0]
+    assert reply["result"] == "accepted" and reply["point"] == [320.0, 240.0, 32.0] and "box" not in reply
+    assert controller.calls[-1] == ("point", (320.0, 240.0, 32.0), "control")
 
     channel.on_record({"event": "source_open", "t": 1.0})
     channel.on_record({"seq": 12, "state": "tracking", "box": [290.0, 210.0, 60.0, 60.0], "score": 0.8})
@@ -85,7 +86,7 @@ def test_track_stop_and_status(channel_and_client):
         ({"cmd": "track_rectangle", "x0": 0.5, "y0": 0.5, "x1": 0.4, "y1": 0.6}, "not below and right"),
         ({"cmd": "track_rectangle", "x0": 0.2, "y0": 0.2, "x1": 1.5, "y1": 0.6}, "outside the frame"),
         ({"cmd": "track_rectangle", "x0": 0.2, "y0": 0.2, "x1": 0.21, "y1": 0.6}, "minimum box"),
-        ({"cmd": "track_point", "x": 0.5, "y": 0.5, "radius": 0.001}, "minimum box"),
+        ({"cmd": "track_point", "x": 0.5, "y": 0.5, "radius": 1.5}, "outside 0..1"),
         ({"cmd": "track_point", "x": 1.5, "y": 0.5, "radius": 0.1}, "outside 0..1"),
     ],
 )

@@ -177,14 +177,18 @@ def test_bad_rectangle_denied(camera_and_gcs, corners):
 
 
 def test_track_point_reports_point(camera_and_gcs):
+    """The point goes to the controller in pixels with its radius as a hint (the loop chooses the box); the status
+    of a track a point started is in POINT mode, with the tracked box's centre and radius."""
     controller = Controller(frame_size=(640, 480))
     camera, gcs = camera_and_gcs(controller)
     assert gcs.command(TRACK_POINT, 0.5, 0.25, 0.05) == M.MAV_RESULT_ACCEPTED
-    assert controller.calls[0][1] == pytest.approx((288.0, 88.0, 64.0, 64.0), abs=1e-3)
-    assert gcs.command(TRACK_POINT, 0.5, 0.25, 0.001) == M.MAV_RESULT_DENIED  # 1.3 px box
-    assert gcs.command(TRACK_POINT, 0.25, 0.5, 0.0) == M.MAV_RESULT_ACCEPTED  # no size: 10 % of 480 px
-    assert controller.calls[1][1] == pytest.approx((136.0, 216.0, 48.0, 48.0), abs=1e-3)
-    assert gcs.command(TRACK_POINT, 0.5, 0.25, 0.05) == M.MAV_RESULT_ACCEPTED
+    assert controller.calls[0][:2] == ("point", pytest.approx((320.0, 120.0, 32.0), abs=1e-3))
+    assert gcs.command(TRACK_POINT, 0.5, 0.25, 0.001) == M.MAV_RESULT_ACCEPTED  # a tiny radius is a hint too
+    assert gcs.command(TRACK_POINT, 0.25, 0.5, 0.0) == M.MAV_RESULT_ACCEPTED  # no size: the tracker's choice
+    assert controller.calls[2][1] == pytest.approx((160.0, 240.0, 0.0), abs=1e-3)
+    assert gcs.command(TRACK_POINT, 1.25, 0.5, 0.05) == M.MAV_RESULT_DENIED
+    assert len(controller.calls) == 3
+    camera.on_record({"event": "track_start", "t": 1.0, "box": [300.0, 100.0, 40.0, 20.0], "point": [320, 110]})
     camera.on_record(frame("tracking", [300.0, 100.0, 40.0, 20.0]))
     status = gcs.wait("CAMERA_TRACKING_IMAGE_STATUS")
     assert status.tracking_mode == M.CAMERA_TRACKING_MODE_POINT

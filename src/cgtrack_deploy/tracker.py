@@ -8,6 +8,7 @@ trackers over the same frames therefore differ only in their networks.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 from typing import Dict, Optional, Sequence, Tuple, Union
@@ -22,6 +23,13 @@ from .runtimes.base import Network
 from .runtimes.registry import DEFAULT_RUNTIME, open_network
 
 log = logging.getLogger("cgtrack_deploy")
+
+# Template scale adaptation of a loose start (initialize(..., adapt=True)): during the first ADAPT_FRAMES frames,
+# a confident box whose side (sqrt of its area) differs from the template's by more than ADAPT_TOLERANCE becomes
+# the template, its side kept within ADAPT_BOUND of the starting box's.
+ADAPT_FRAMES = 5
+ADAPT_TOLERANCE = 1.15
+ADAPT_BOUND = (0.4, 1.6)
 
 
 @dataclass
@@ -118,6 +126,10 @@ class Tracker:
         self._state: Optional[Tuple[float, float, float, float]] = None
         self._frame_hw: Optional[Tuple[int, int]] = None
         self.frame_index = 0  # frames seen since initialize (0 = the init frame)
+        self._adapt_left = 0  # frames of template scale adaptation still to come (initialize(adapt=True))
+        self._start_side = 0.0
+        self.template_side = 0.0  # side (sqrt of the area) of the box the template was cut from
+        self.adaptations = 0  # times the template was re-cropped at an adapted scale since initialize
         self.score: Optional[float] = None
         self.reacquire = resolve_policy(reacquire)
         self._reacquirer: Optional[Reacquirer] = None
@@ -175,8 +187,18 @@ class Tracker:
         c = self.contract
         return processing.normalize(crop, c.mean, c.std, self.channel_order, c.channel_order, out=out)
 
-    def initialize(self, frame: np.ndarray, box_xywh: Sequence[float]) -> None:
-        """Crop and normalise the template from the first frame and the target's box there."""
+    def initialize(self, frame: np.ndarray, box_xywh: Sequence[float], adapt: bool = False) -> None:
+        """Crop and normalise the template from the first frame and the target's box there. adapt=True: the box
+        may be loose (a tap, a hand-drawn rectangle); the template's scale follows the network's boxes during the
+        first ADAPT_FRAMES frames, within ADAPT_BOUND of this box's side."""
+        self._set_template(frame, box_xywh)
+        assert self._state is not None
+        self._adapt_left = ADAPT_FRAMES if adapt else 0
+        self._start_side = math.sqrt(self._state[2] * self._state[3])
+        self.template_side = self._start_side
+        self.adaptations = 0
+
+    def _set_template(self, frame: np.ndarray, box_xywh: Sequence[float]) -> None:
         t0 = time.perf_counter()
         frame = check_frame(frame, min_side=self.contract.min_box_size)
         height, width = frame.shape[:2]
@@ -191,6 +213,32 @@ class Tracker:
         if self.reacquire is not None:
             self._reacquirer = Reacquirer(self.reacquire, self.lost_threshold, c.search_factor, frame, box)
         self.timings.initialize_s += time.perf_counter() - t0
+
+    def look(self, frame: np.ndarray, box_xywh: Sequence[float]) -> Tuple[Tuple[float, float, float, float], float]:
+        """Template from `box_xywh` of `frame`, then one network call on that same frame around the box: the
+        network's own box of what the template holds, and its score (point_box.py). Leaves the tracker
+        initialised on `box_xywh`."""
+        self.initialize(frame, box_xywh)
+        assert self._state is not None
+        return self._locate(check_frame(frame), self._state, True)
+
+    def _adapt(self, frame: np.ndarray, box: Tuple[float, float, float, float], score: float) -> None:
+        self._adapt_left -= 1
+        if score < self.lost_threshold:
+            return
+        low, high = ADAPT_BOUND
+        side = min(max(math.sqrt(box[2] * box[3]), low * self._start_side), high * self._start_side)
+        if max(side, self.template_side) / min(side, self.template_side) < ADAPT_TOLERANCE:
+            return
+        scale = side / math.sqrt(box[2] * box[3])
+        cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
+        w, h = box[2] * scale, box[3] * scale
+        adapted = (cx - w / 2, cy - h / 2, w, h)
+        left = self._adapt_left
+        self._set_template(frame, adapted)  # a fresh re-acquire state: its identity reference is the new box
+        self._adapt_left, self.template_side = left, side
+        self.frame_index = ADAPT_FRAMES - left
+        self.adaptations += 1
 
     def track(self, frame: np.ndarray) -> Tuple[Tuple[float, float, float, float], float]:
         """Locate the target in the next frame: returns ((x, y, w, h), score).
@@ -214,6 +262,8 @@ class Tracker:
         self._state = box
         self.score = score
         self.timings.frames += 1
+        if self._adapt_left > 0:
+            self._adapt(frame, box, score)
         return box, score
 
     def skip_undecodable(self) -> None:

@@ -15,7 +15,7 @@ from cgtrack_deploy.tracker import Tracker
 
 
 class RecordingController:
-    """The command interface of LiveTracker (init, stop_tracking, frame_size, min_box_size) for the command
+    """The command interface of LiveTracker (init, init_point, stop_tracking, frame_size, min_box_size) for the command
     links' own tests: it records what they ask for."""
 
     def __init__(self, frame_size=None, min_box_size=10.0):
@@ -25,6 +25,9 @@ class RecordingController:
 
     def init(self, box, by="api"):
         self.calls.append(("init", tuple(box), by))
+
+    def init_point(self, cx, cy, radius_hint, by="api"):
+        self.calls.append(("point", (cx, cy, radius_hint), by))
 
     def stop_tracking(self, by="api"):
         self.calls.append(("stop", by))

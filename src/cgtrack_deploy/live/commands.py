@@ -2,7 +2,9 @@
 
 Coordinates are normalised to the frame, 0..1 with (0, 0) the top-left corner, as in MAVLink's
 MAV_CMD_CAMERA_TRACK_RECTANGLE / _TRACK_POINT. A command is checked against the newest frame's size and the
-model's smallest box, then turned into a pixel box (x, y, w, h) for the controller:
+model's smallest box, then turned into pixels for the controller: a rectangle into a box (x, y, w, h), a point
+into the point and its radius in pixels, a hint only (radius 0: none): the live loop chooses the box around the
+point from the next frame's image (point_box.py, docs/drone.md):
 
 - ACCEPTED: the controller was told to track (or to stop) from the next frame on;
 - DENIED: the request itself is wrong (not finite, outside the frame, corners not top-left then bottom-right,
@@ -10,7 +12,8 @@ model's smallest box, then turned into a pixel box (x, y, w, h) for the controll
 - TEMPORARILY_REJECTED: no frame has arrived yet, so there is no frame to place the box in.
 
 The controller is anything with the LiveTracker command interface: `init(box, by=...)`,
-`stop_tracking(by=...)`, `frame_size` ((width, height) or None) and `min_box_size` (pixels).
+`init_point(cx, cy, radius_hint, by=...)` (pixels), `stop_tracking(by=...)`, `frame_size` ((width, height) or
+None) and `min_box_size` (pixels).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ RECTANGLE = "rectangle"
 POINT = "point"
 
 Box = Tuple[float, float, float, float]
-POINT_DEFAULT_SIDE = 0.1  # track_point with radius 0: box side as a fraction of the frame's shorter side
+Point = Tuple[float, float, float]  # (x, y, radius) in pixels
 
 
 class Controller(Protocol):
@@ -38,16 +41,20 @@ class Controller(Protocol):
 
     def init(self, box_xywh: Sequence[float], by: str = ...) -> None: ...
 
+    def init_point(self, cx: float, cy: float, radius_hint: float, by: str = ...) -> None: ...
+
     def stop_tracking(self, by: str = ...) -> None: ...
 
 
 @dataclass(frozen=True)
 class Decision:
-    """The outcome of one command: result, a one-line reason when it was not accepted, the pixel box sent."""
+    """The outcome of one command: result, a one-line reason when it was not accepted, the pixel box sent (a
+    rectangle) or the pixel point and radius hint sent (a point; its box is chosen on the next frame)."""
 
     result: str
     reason: str = ""
     box: Optional[Box] = None
+    point: Optional[Point] = None
 
     @property
     def accepted(self) -> bool:
@@ -79,28 +86,14 @@ def rectangle_box(
     return box, ""
 
 
-def point_box(
-    x: float, y: float, radius: float, frame_size: Tuple[int, int], min_box: float
-) -> Tuple[Optional[Box], str]:
-    """Pixel box of a normalised point and radius (radius 1 = the frame's width), clipped to the frame.
-
-    Radius 0 means "no size given" (ArduPilot forwards a point without one): the box is then a square of
-    POINT_DEFAULT_SIDE of the frame's shorter side."""
+def point_pixels(x: float, y: float, radius: float, frame_size: Tuple[int, int]) -> Tuple[Optional[Point], str]:
+    """Pixel point and radius hint (radius 1 = the frame's width) of a normalised point, or (None, why not)."""
     if not _finite(x, y, radius):
         return None, "point and radius must be finite numbers"
     if not _inside(x, y) or not 0.0 <= radius <= 1.0:
         return None, f"point ({x:g}, {y:g}) or radius {radius:g} is outside 0..1"
     width, height = frame_size
-    half = radius * width if radius > 0 else POINT_DEFAULT_SIDE * min(width, height) / 2
-    left, top = max(0.0, x * width - half), max(0.0, y * height - half)
-    right, bottom = min(float(width), x * width + half), min(float(height), y * height + half)
-    box = (left, top, right - left, bottom - top)
-    if min(box[2], box[3]) < min_box:
-        return None, (
-            f"radius {radius:g} gives a {box[2]:.1f}x{box[3]:.1f} px box, below the model's minimum box side of "
-            f"{min_box:g} px"
-        )
-    return box, ""
+    return (x * width, y * height, radius * width), ""
 
 
 def normalised(box: Sequence[float], frame_size: Tuple[int, int]) -> Box:
@@ -112,7 +105,7 @@ def normalised(box: Sequence[float], frame_size: Tuple[int, int]) -> Box:
 
 def track(controller: Controller, mode: str, values: Sequence[float], by: str) -> Decision:
     """Check a track_rectangle (x0, y0, x1, y1) or track_point (x, y, radius) command and, if it is sound,
-    tell the controller to track that box from the next frame on."""
+    tell the controller to track that box, or the target at that point, from the next frame on."""
     frame_size = controller.frame_size
     if frame_size is None:
         return Decision(TEMPORARILY_REJECTED, "no frame has arrived from the source yet")
@@ -120,7 +113,11 @@ def track(controller: Controller, mode: str, values: Sequence[float], by: str) -
     if mode == RECTANGLE and len(v) == 4:
         box, reason = rectangle_box(v[0], v[1], v[2], v[3], frame_size, controller.min_box_size)
     elif mode == POINT and len(v) == 3:
-        box, reason = point_box(v[0], v[1], v[2], frame_size, controller.min_box_size)
+        point, reason = point_pixels(v[0], v[1], v[2], frame_size)
+        if point is None:
+            return Decision(DENIED, reason)
+        controller.init_point(*point, by=by)
+        return Decision(ACCEPTED, point=point)
     else:
         raise ValueError(f"track mode {mode!r} with {len(v)} values")
     if box is None:

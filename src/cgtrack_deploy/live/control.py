@@ -11,6 +11,7 @@ the MAVLink camera's commands (the same checks: live/commands.py):
 Every datagram gets one reply datagram, to its sender:
 
     {"cmd": "track_rectangle", "result": "accepted", "box": [256.0, 168.0, 96.0, 72.0]}
+    {"cmd": "track_point", "result": "accepted", "point": [320.0, 180.0, 32.0]}   x, y, radius hint in pixels
     {"cmd": "track_rectangle", "result": "denied", "reason": "..."}  (also "temporarily_rejected")
     {"cmd": "frobnicate", "result": "error", "reason": "unknown cmd 'frobnicate'; ..."}
 
@@ -153,6 +154,8 @@ class ControlChannel(ThreadService):
             reply["reason"] = decision.reason
         if decision.box is not None:
             reply["box"] = [round(v, 2) for v in decision.box]
+        if decision.point is not None:  # its box is chosen on the next frame: see the track_start record
+            reply["point"] = [round(v, 2) for v in decision.point]
         return reply
 
 

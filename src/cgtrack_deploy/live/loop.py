@@ -5,8 +5,10 @@
         if record.get("state") == "tracking":
             steer(record["box"])
 
-Commands (`init`, `stop_tracking`, `stop`) may come from any thread (a MAVLink or control-channel receiver);
-they take effect on the next frame the loop takes. `frame` is the frame the latest frame record is about.
+Commands (`init`, `init_point`, `stop_tracking`, `stop`) may come from any thread (a MAVLink or control-channel
+receiver); they take effect on the next frame the loop takes. `frame` is the frame the latest frame record is about.
+A point's box is chosen on that frame (point_box.py); a track started by a command channel (a point or a drawn
+rectangle, which may be loose) adapts its template's scale during its first frames (Tracker.initialize).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import TYPE_CHECKING, Iterator, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from ..errors import NetworkOutputError
+from ..point_box import choose_point_box
 from .capture import CaptureThread
 from .records import SCHEMA_VERSION, Record, event_record, frame_record
 from .sources import SourceSpec, parse_source
@@ -27,6 +30,7 @@ if TYPE_CHECKING:
     from ..tracker import Tracker
 
 _POLL_S = 0.25  # how often the loop looks at its stop conditions while no frame arrives
+EXACT_BOX_SOURCES = ("api", "init_box")  # boxes given by a program, taken as they are (no scale adaptation)
 
 
 class LiveTracker:
@@ -94,6 +98,11 @@ class LiveTracker:
     def init(self, box_xywh: Sequence[float], by: str = "api") -> None:
         """Track the target in this pixel box from the next frame on (replacing any track)."""
         self._commands.put(("init", tuple(float(v) for v in box_xywh), by))
+
+    def init_point(self, cx: float, cy: float, radius_hint: float, by: str = "api") -> None:
+        """Track the target at this pixel point from the next frame on, its box chosen from that frame's image;
+        radius_hint (pixels, 0: none) is the half side a ground station suggested."""
+        self._commands.put(("point", (float(cx), float(cy), float(radius_hint)), by))
 
     def stop_tracking(self, by: str = "api") -> None:
         self._commands.put(("stop_tracking", None, by))
@@ -188,9 +197,24 @@ class LiveTracker:
                 return
             if name == "init":
                 assert box is not None
-                self.tracker.initialize(frame, box)
+                self.tracker.initialize(frame, box, adapt=by not in EXACT_BOX_SOURCES)
                 self.state, self._just_initialized = "tracking", True
                 yield event_record("track_start", time.time(), box=[round(v, 4) for v in box], by=by)
+            elif name == "point":
+                assert box is not None
+                cx, cy, radius = box
+                chosen, choice = choose_point_box(self.tracker, frame, (cx, cy), 2 * radius)
+                self.tracker.initialize(frame, chosen, adapt=True)
+                self.state, self._just_initialized = "tracking", True
+                yield event_record(
+                    "track_start",
+                    time.time(),
+                    box=[round(v, 4) for v in chosen],
+                    by=by,
+                    point=[round(cx, 2), round(cy, 2)],
+                    radius_hint=round(radius, 2),
+                    choice=choice.to_record(),
+                )
             elif self.state != "idle" or self._just_initialized:
                 self.state, self._just_initialized = "idle", False
                 yield event_record("track_stop", time.time(), by=by)

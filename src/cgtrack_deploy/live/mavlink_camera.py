@@ -16,7 +16,8 @@ for other components are left alone. Undecodable bytes, unknown messages and com
 unsigned or wrongly signed messages are counted in `stats` and otherwise ignored.
 
 Status, from the records: while tracking ACTIVE with the box (mode RECTANGLE, or POINT with the box's centre
-and half its longer side when the track was started by TRACK_POINT); while lost ACTIVE with NaN coordinates;
+and half its longer side when the track was started by a point: TRACK_POINT, a JSON point or a click, its box
+chosen by the tracker, docs/drone.md); while lost ACTIVE with NaN coordinates;
 on a frame whose network output could not be decoded ERROR with NaN coordinates, and its reason in a STATUSTEXT
 warning (at most one a second); after the track ends one IDLE status, then none. MAV_CMD_SET_MESSAGE_INTERVAL:
 0 restores that default, -1 stops the status, an interval of N us sends it (in every state, IDLE included) at
@@ -195,8 +196,8 @@ class MavlinkCamera(ThreadService):
     def on_record(self, record: Dict[str, Any]) -> None:
         """Give every record of the live loop here (frame records and events); sends the tracking status."""
         event = record.get("event")
-        if event == "track_start" and record.get("by") != "mavlink":
-            self._mode = commands.RECTANGLE
+        if event == "track_start":  # whichever channel started it: a point's track is reported as a point
+            self._mode = commands.POINT if "point" in record else commands.RECTANGLE
         if event is not None or "state" not in record:
             return
         self._latest = record

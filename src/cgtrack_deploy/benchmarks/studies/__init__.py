@@ -9,7 +9,8 @@ checkout (`python -m cgtrack_deploy.benchmarks.studies.NAME --help`):
   runs under the system Python);
 - cluster_bench: `cgtrack-eval run --cluster` on loopback Ray clusters against the local process pool
   (cluster.md);
-- eval_speed: how long `cgtrack-eval score` takes on all of UAV123.
+- eval_speed: how long `cgtrack-eval score` takes on all of UAV123;
+- point_init: a track started from a tap (point_box.py) against the exact box and the radius's box (drone.md).
 
 A study may use any room of the package, the product of benchmarks/ (cgtrack-bench) included; no module of the
 product imports a study (tests/test_layout.py).

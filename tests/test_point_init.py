@@ -126,3 +126,18 @@ def test_live_point_command_records_its_choice(red_onnx, tmp_path):
     ious = [round(float(iou(r["box"], gt[r["seq"]])), 3) for r in tracked]
     assert min(ious) > 0.7, ious
     assert len(decoded) == len(frames)
+
+
+def test_live_point_outside_the_frame_is_kept_inside(red_onnx, tmp_path):
+    """A point checked against an earlier frame of another size does not end the run."""
+    from cgtrack_deploy.live import LiveTracker
+    from cgtrack_deploy.synthetic import make_clip
+    from helpers.live import events, write_clip
+
+    frames, _ = make_clip(5, seed=3, size=(120, 160), target="red", occlusion=False)
+    live = LiveTracker(write_clip(tmp_path / "small.avi", frames), red_onnx, threads=1)
+    live.init_point(500.0, -20.0, 0.0, by="mavlink")
+    records = list(live)
+    start = events(records, "track_start")[0]
+    assert start["point"] == [160.0, 0.0]
+    assert events(records, "stop")[0]["reason"] == "end of source"

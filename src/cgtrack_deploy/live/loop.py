@@ -190,6 +190,7 @@ class LiveTracker:
         )
 
     def _apply_commands(self, frame: np.ndarray) -> Iterator[Record]:
+        size = (frame.shape[1], frame.shape[0])
         while True:
             try:
                 name, box, by = self._commands.get_nowait()
@@ -202,7 +203,9 @@ class LiveTracker:
                 yield event_record("track_start", time.time(), box=[round(v, 4) for v in box], by=by)
             elif name == "point":
                 assert box is not None
-                cx, cy, radius = box
+                # a point checked against an older frame of another size may lie outside this one
+                cx, cy = min(max(box[0], 0.0), float(size[0])), min(max(box[1], 0.0), float(size[1]))
+                radius = box[2]
                 chosen, choice = choose_point_box(self.tracker, frame, (cx, cy), 2 * radius)
                 self.tracker.initialize(frame, chosen, adapt=True)
                 self.state, self._just_initialized = "tracking", True

@@ -89,3 +89,19 @@ def test_file_tracking_still_stops_at_the_frame(nan_model, tmp_path):
     assert result.exit_code == 1
     assert "frame 9: the network returned" in result.stderr and "glare_file.avi frame 9" in result.stderr
     assert not (tmp_path / "b.txt").exists()
+
+
+def test_a_point_on_an_undecodable_frame_starts_from_the_radius_box_and_the_run_goes_on(nan_model, tmp_path):
+    frames, gt = make_clip(30, seed=8, size=(240, 320), target="red")
+    clip = write_clip(tmp_path / "glare_first.avi", washed_out(frames, {0}))
+    live = LiveTracker(clip, nan_model, threads=1, reacquire=False)
+    x, y, w, h = gt[0]
+    live.init_point(x + w / 2, y + h / 2, max(w, h) / 2, by="mavlink")  # applied on frame 0, which is washed out
+    records = list(live)
+    (start,) = events(records, "track_start")
+    assert "NaN or infinite" in start["choice"]["error"] and start["choice"]["fallback"] == "the radius's box"
+    assert start["box"] == pytest.approx([x + w / 2 - max(w, h) / 2, y + h / 2 - max(w, h) / 2, max(w, h), max(w, h)])
+    frames_after = [r for r in frame_records(records) if r["seq"] >= 5]
+    assert frames_after and all(r["state"] == "tracking" for r in frames_after)
+    assert min(iou(r["box"], gt[r["seq"]]) for r in frames_after) > 0.5
+    assert events(records, "stop")[0]["reason"] == "end of source"

@@ -31,6 +31,8 @@ if TYPE_CHECKING:
 
 _POLL_S = 0.25  # how often the loop looks at its stop conditions while no frame arrives
 EXACT_BOX_SOURCES = ("api", "init_box")  # boxes given by a program, taken as they are (no scale adaptation)
+HINT_DEFAULT_SIDE = 0.1  # a point's fallback box side without a radius, as a share of the frame's shorter side
+Box = Tuple[float, float, float, float]
 
 
 class LiveTracker:
@@ -206,7 +208,12 @@ class LiveTracker:
                 # a point checked against an older frame of another size may lie outside this one
                 cx, cy = min(max(box[0], 0.0), float(size[0])), min(max(box[1], 0.0), float(size[1]))
                 radius = box[2]
-                chosen, choice = choose_point_box(self.tracker, frame, (cx, cy), 2 * radius)
+                try:
+                    chosen, choice = choose_point_box(self.tracker, frame, (cx, cy), 2 * radius)
+                    chose = choice.to_record()
+                except NetworkOutputError as e:  # this frame cannot size the target: the radius's box, as before
+                    chosen = hint_box(cx, cy, radius, size, self.min_box_size)
+                    chose = {"error": str(e), "fallback": "the radius's box"}
                 self.tracker.initialize(frame, chosen, adapt=True)
                 self.state, self._just_initialized = "tracking", True
                 yield event_record(
@@ -216,11 +223,21 @@ class LiveTracker:
                     by=by,
                     point=[round(cx, 2), round(cy, 2)],
                     radius_hint=round(radius, 2),
-                    choice=choice.to_record(),
+                    choice=chose,
                 )
             elif self.state != "idle" or self._just_initialized:
                 self.state, self._just_initialized = "idle", False
                 yield event_record("track_stop", time.time(), by=by)
+
+
+def hint_box(cx: float, cy: float, radius: float, size: Tuple[int, int], min_box: float) -> Box:
+    """A square on the point whose half side is the radius (HINT_DEFAULT_SIDE of the frame's shorter side when the
+    radius is 0, never under the model's smallest box), clipped to the frame: the box when the image cannot say."""
+    width, height = size
+    side = max(2 * radius if radius > 0 else HINT_DEFAULT_SIDE * min(width, height), float(min_box))
+    left, top = max(0.0, cx - side / 2), max(0.0, cy - side / 2)
+    right, bottom = min(float(width), cx + side / 2), min(float(height), cy + side / 2)
+    return (left, top, max(right - left, float(min_box)), max(bottom - top, float(min_box)))
 
 
 def tracker_state(tracker) -> str:

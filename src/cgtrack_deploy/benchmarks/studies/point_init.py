@@ -27,6 +27,7 @@ import numpy as np
 from cgtrack_deploy.atomic import write_json_atomic, write_text_atomic
 from cgtrack_deploy.cli_support import run_command
 from cgtrack_deploy.evaluation.metrics import iou
+from cgtrack_deploy.live.loop import hint_box
 from cgtrack_deploy.measure.environment import cpu_summary, load_average
 from cgtrack_deploy.point_box import choose_point_box
 from cgtrack_deploy.synthetic import synthetic_clip
@@ -44,7 +45,6 @@ LOOSE = (1.5, 2.0)
 FRAMES = 30  # one second at 30 fps
 FRAME_HW = (360, 640)
 TRACKED_E = 0.1  # a clip whose exact-box start is under this is one the model cannot track: every start passes it
-OLD_DEFAULT_SIDE = 0.1  # the radius-0 box of the code before the tap chose its box: 10 % of the short side
 
 
 class SidedClip:
@@ -86,11 +86,10 @@ def _start(tracker: Tracker, frames, gt, box, adapt: bool) -> float:
 
 
 def old_radius_box(cx: float, cy: float, radius: float, hw) -> tuple:
+    """The box the code before the tap chose its box took: the radius's square (live.loop.hint_box, the live loop's
+    fallback, with no minimum side)."""
     height, width = hw
-    half = radius * width if radius > 0 else OLD_DEFAULT_SIDE * min(width, height) / 2
-    left, top = max(0.0, cx - half), max(0.0, cy - half)
-    right, bottom = min(float(width), cx + half), min(float(height), cy + half)
-    return (left, top, right - left, bottom - top)
+    return hint_box(cx, cy, radius * width, (width, height), 0.0)
 
 
 def loose_box(box, factor: float) -> tuple:

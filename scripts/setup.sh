@@ -10,3 +10,6 @@ PY=${PYTHON:-python3}
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q torch==2.13.0
 .venv/bin/python -m pip install -q -e '.[export,eval,train,test,openvino,ncnn,mavlink,cluster]'
+# MAVProxy as a third-party ground station (tests/test_ground_stations.py). --no-deps: its requirements install
+# opencv-python over the toolkit's opencv-python-headless, and vtk; the console tool needs only these two more.
+.venv/bin/python -m pip install -q --no-deps 'MAVProxy>=1.8.70' defusedxml pynmeagps

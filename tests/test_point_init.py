@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cgtrack_deploy.errors import InputError
-from cgtrack_deploy.point_box import CANDIDATES, REFINE_ROUNDS, choose_point_box, rank_sides
+from cgtrack_deploy.point_box import CANDIDATES, REFINED, choose_point_box, rank_sides
 from helpers.geometry import iou_xywh as iou
 
 
@@ -55,7 +55,7 @@ def test_point_becomes_the_target_box(red_tracker, red_clip, hint, offset):
     point = (x + w / 2 + offset[0] * w, y + h / 2 + offset[1] * h)
     box, choice = choose_point_box(red_tracker, frames[0], point, hint)
     assert iou(box, gt[0]) > 0.85, (box, gt[0], choice)
-    assert choice.network_calls <= CANDIDATES + REFINE_ROUNDS
+    assert choice.network_calls <= CANDIDATES + REFINED
     assert red_tracker.box == pytest.approx(box)  # the tracker starts on the chosen box
     record = choice.to_record()
     assert record["network_calls"] == choice.network_calls and record["ms"] >= 0
@@ -119,7 +119,7 @@ def test_live_point_command_records_its_choice(red_onnx, tmp_path):
     records = list(live)
     start = events(records, "track_start")[0]
     assert start["by"] == "control" and start["point"] == pytest.approx([x + 0.6 * w, y + 0.4 * h], abs=0.01)
-    assert start["radius_hint"] == 16.0 and start["choice"]["network_calls"] <= CANDIDATES + REFINE_ROUNDS
+    assert start["radius_hint"] == 16.0 and start["choice"]["network_calls"] <= CANDIDATES + REFINED
     assert iou(start["box"], gt[0]) > 0.8, start
     tracked = [r for r in frame_records(records) if r["state"] == "tracking"]
     assert len(tracked) >= 10

@@ -10,9 +10,12 @@ Two steps, torch-free:
    colour histograms). A box inside the target or one holding much background looks like its ring; the target's
    own box does not. A hint (the radius's box side, 0 for none) tips near ties towards its size, no more:
    ground stations send a fixed radius whatever the target (QGroundControl: 0.05).
-2. The network, CANDIDATES calls: each of the best contrast boxes becomes a template and the network looks for it
-   in the same frame, centred on that box; the decoded box (the network's own centre and size) with the highest
-   score is the answer. This is what re-centres a tap that missed the target's centre.
+2. The network, CANDIDATES + REFINED calls: each of the best contrast boxes of clearly different sizes becomes a
+   template and the network looks for it in the same frame, centred on that box; the decoded box is the network's
+   own centre and size of what the template holds. The REFINED best of those are looked for once more from the
+   network's own box, and the refined box with the highest score is the answer. A template cut inside the target
+   or around much background scores low once re-cut on what the network found; the target's own box scores high.
+   This is also what re-centres a tap that missed the target's centre.
 """
 
 from __future__ import annotations
@@ -35,16 +38,15 @@ MAX_SIDE_SHARE = 0.6  # largest candidate side, as a share of the frame's shorte
 RING_FACTOR = 2.0  # the surround a candidate is compared with reaches this multiple of its side
 LEVELS = 4  # histogram levels per colour channel
 HINT_WEIGHT = 0.03  # contrast given up per octave between a candidate's side and the hint's
-CANDIDATES = 2  # network calls: the best contrast boxes that are refined
-REFINE_ROUNDS = 1  # further network calls, each from the box the previous one found
-REFINE_KEEP = 0.8  # a refinement whose score falls under this share of the previous one is not taken
-MIN_SEPARATION = 1.5  # side ratio below which two contrast candidates count as the same size
+CANDIDATES = 3  # first network calls: the best contrast boxes of clearly different sizes
+REFINED = 2  # second network calls: the best-scoring first boxes, each looked for again from itself
+MIN_SEPARATION = 2.0  # side ratio below which two contrast candidates count as the same size
 
 
 @dataclass(frozen=True)
 class PointChoice:
-    """How a point became a box: the contrast candidates refined (side, contrast), the network's score of the
-    chosen box, the network calls made and the seconds the choice took."""
+    """How a point became a box: the contrast candidates the network looked at (side, contrast), the network's
+    score of the chosen box, the network calls made and the seconds the choice took."""
 
     box: Box
     candidates: Tuple[Tuple[float, float], ...]
@@ -129,8 +131,9 @@ def _square(centre: Tuple[float, float], side: float) -> Box:
 def choose_point_box(
     tracker: "Tracker", frame: np.ndarray, point: Tuple[float, float], hint_side: float = 0.0
 ) -> Tuple[Box, PointChoice]:
-    """The target's box around a point of `frame` (pixels), with at most CANDIDATES network calls; `hint_side`
-    is the side the command's radius suggests (0: none). Leaves the tracker initialised on the chosen box."""
+    """The target's box around a point of `frame` (pixels), with at most CANDIDATES + REFINED network calls;
+    `hint_side` is the side the command's radius suggests (0: none). Leaves the tracker initialised on the chosen
+    box."""
     t0 = time.perf_counter()
     height, width = frame.shape[:2]
     cx, cy = (float(v) for v in point)
@@ -143,18 +146,10 @@ def choose_point_box(
     if not candidates:
         raise InputError(f"a {width}x{height} frame is too small for the model's {min_side:g} px box")
     calls_before = tracker.timings.network_calls
-    best: Optional[Tuple[float, Box]] = None
-    for side, _ in candidates:
-        found, score = tracker.look(frame, _square((cx, cy), side))
-        if best is None or score > best[0]:
-            best = (score, found)
-    assert best is not None
-    score, box = best
-    for _ in range(REFINE_ROUNDS):  # the template re-cut on the network's own box: centred, tighter
-        found, again = tracker.look(frame, box)
-        if again < score * REFINE_KEEP:
-            break
-        score, box = again, found
+    first = sorted(
+        (tracker.look(frame, _square((cx, cy), side)) for side, _ in candidates), key=lambda found: -found[1]
+    )
+    box, score = max((tracker.look(frame, found) for found, _ in first[:REFINED]), key=lambda found: found[1])
     tracker.initialize(frame, box)
     choice = PointChoice(
         box=box,

@@ -16,8 +16,10 @@ import uuid
 import pytest
 
 from cgtrack_deploy.benchmarks.cli import main
+from cgtrack_deploy.benchmarks.tracker_fps import TAPS
 from cgtrack_deploy.cli_support import usable_cpus
 from cgtrack_deploy.onnx_file import op_counts
+from cgtrack_deploy.point_box import CANDIDATES, REFINED
 from helpers.cli import run_cli
 
 SMALL = [
@@ -124,6 +126,9 @@ def test_red_model_run_times_both_runtimes_on_the_same_file(red_run, red_onnx):
             # the latency rows' warm-up and statistics: each frame's network call is inside the frame's time
             assert tracker["warmup"] == 1 and tracker["network"]["runs"] == tracker["frame"]["runs"] == 3
             assert 0 < tracker["network"]["p50_ms"] <= tracker["frame"]["p50_ms"]
+            # a tap's box choice, timed after the rounds: more than one frame's network call, a few at most
+            assert tracker["tap"]["runs"] == TAPS and 1 < tracker["tap"]["network_calls_max"] <= CANDIDATES + REFINED
+            assert tracker["tap"]["p50_ms"] > tracker["network"]["min_ms"]
         (prof,) = run["ort_profile"].values()
         assert prof["threads"] == int(n) and prof["runs"] == 3
         assert prof["file_nodes"] == sum(op_counts(red_onnx).values()) and 0 < prof["optimized_nodes"]

@@ -135,8 +135,9 @@ def test_tracker_figures_are_the_latency_rows_statistics():
 
     # (frame, network, pre, post) seconds: one slow frame, which moves the means but not the p50s
     times = [(0.030, 0.028, 0.0015, 0.0005)] * 9 + [(0.120, 0.118, 0.0015, 0.0005)]
-    figures = tracker_figures(times, warmup=10)
+    figures = tracker_figures(times, warmup=10, taps=([0.09, 0.1, 0.11], 5))
     assert figures["frames"] == 10 and figures["warmup"] == 10
+    assert figures["tap"] == {**timing.summarize([0.09, 0.1, 0.11]), "network_calls_max": 5}
     assert figures["network"] == timing.summarize([t[1] for t in times])
     assert figures["frame"] == timing.summarize([t[0] for t in times])
     assert figures["network"]["p50_ms"] == pytest.approx(28.0) and figures["network"]["max_ms"] == pytest.approx(118.0)

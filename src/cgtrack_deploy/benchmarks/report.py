@@ -10,6 +10,7 @@ from cgtrack_deploy.measure.timing import REWARM_CALLS
 
 from .backends import REFERENCE_RUNTIME
 from .targets import fastest_line
+from .tracker_fps import TAPS
 
 LATENCY_HEADERS = [
     "variant",
@@ -47,6 +48,7 @@ TRACKER_HEADERS = [
     "pre ms",
     "post ms",
     "outside network",
+    "tap p50 ms (calls)",
 ]
 GEMM_HEADERS = [
     "variant",
@@ -140,6 +142,7 @@ def tracker_rows(report: dict) -> List[List[str]]:
                     _num(pf["preprocess"]),
                     _num(pf["postprocess"]),
                     _pct(tr["outside_network_share"], ".1f"),
+                    f"{_num(tr['tap']['p50_ms'])} ({tr['tap']['network_calls_max']})",
                 ]
             )
     return rows
@@ -445,7 +448,9 @@ def format_markdown(report: dict, notes: Optional[str] = None) -> str:
             f"its frames in the same interleaved rounds, after the same warm-up (--warmup untimed frames, at most "
             f"{REWARM_CALLS} before each later round); p50/p90/p99 of each frame and of its network call, tracker fps "
             "= 1000 / frame p50; pre / post are the Tracker's own mean timings per frame; outside network = 1 - "
-            "network / frame time, over all timed frames.",
+            "network / frame time, over all timed frames. tap: after the rounds, the same tracker chooses the box of "
+            f"{TAPS} taps on the target's centre (point_box.py, no radius): p50 of their time and the most network "
+            "calls one made.",
             "",
             markdown_table(TRACKER_HEADERS, tracker_rows(report)),
         ]

@@ -33,7 +33,7 @@ from .ort_profile import profile_onnx
 from .parity import compare_outputs
 from .reference import export_files
 from .targets import evaluate_targets, fastest_passing
-from .tracker_fps import clip_frames, hold_tracker, track_batch, tracker_figures
+from .tracker_fps import TAPS, clip_frames, hold_tracker, time_taps, track_batch, tracker_figures
 
 PROFILE_RUNS = 50
 TRACKED_KINDS = ("onnx", "ncnn")  # deployable files: each of their backends also has a tracker timed
@@ -318,13 +318,13 @@ def time_interleaved(
     """Every backend in its own worker process, timed in rounds (A's batch, then B's, ...) so that load from other
     processes on a shared machine falls on all alike (measure.timing.time_in_rounds: a backend's first batch follows
     its full warm-up, later ones a short re-warm). A deployable file's backend (ONNX, ncnn) also has a tracker in a
-    worker of its own, its frames timed in the same rounds and with the same warm-up (tracker_fps).
+    worker of its own, its frames timed in the same rounds and with the same warm-up, then its taps (tracker_fps).
 
     Returns the timed backends' results, by label why a backend was refused (its file's self-test fails under
     that runtime), and the tracker rows."""
     clip = (clip_frames(settings.tracker_frames, settings.warmup, settings.rounds), settings.seed)
     with contextlib.ExitStack() as stack:
-        workers, results, refused, jobs = {}, {}, {}, {}
+        workers, results, refused, jobs, holders = {}, {}, {}, {}, {}
         for backend in backends:
             log(f"[{contract.variant} @{threads}t] loading {backend.label}")
             own = contextlib.ExitStack()
@@ -342,6 +342,7 @@ def time_interleaved(
                 t = own.enter_context(worker(threads, f"tracker ({backend.label}, {threads} thread(s))"))
                 t.call(hold_tracker, backend.file.path, backend.runtime, threads, backend.options, *clip)
                 jobs[TRACKER + backend.label] = Batches(t, settings.tracker_frames, track_batch)
+                holders[backend.label] = t
             results[backend.label] = {
                 "runtime": backend.runtime,
                 "precision": backend.file.precision,
@@ -365,7 +366,7 @@ def time_interleaved(
                 peak_rss_mb=w.call(peak_rss_mb),
             )
         trackers = {
-            label: tracker_figures(times[TRACKER + label], settings.warmup)
+            label: tracker_figures(times[TRACKER + label], settings.warmup, holders[label].call(time_taps, TAPS))
             for label in workers
             if TRACKER + label in times
         }

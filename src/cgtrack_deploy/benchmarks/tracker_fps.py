@@ -7,6 +7,9 @@ warm-up (the bench's --warmup untimed frames, then REWARM_CALLS before each late
 same statistic, the p50, and its spread (p90, p99, min, max). Each frame is timed whole (crop + normalise +
 network + decode + map back) and its network call with it, from the Tracker's own timings; their means are kept
 beside the p50s.
+
+After the rounds, the same worker times TAPS taps (point_box.choose_point_box on a clip frame, at the target's
+centre, no radius): what a ground station's tap costs on this device before the track starts (docs/drone.md).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from typing import Any, Dict, List, Sequence, Tuple
 
 from ..measure.timing import REWARM_CALLS, round_sizes, summarize
 
+TAPS = 5  # taps timed after the rounds, each on its own clip frame
 _run: Dict[str, Any] = {}  # the tracker this worker process holds, its clip and the next frame's index
 
 
@@ -54,8 +58,26 @@ def track_batch(warmup: int, frames: int) -> List[Tuple[float, float, float, flo
     return times
 
 
-def tracker_figures(times: Sequence[Tuple[float, float, float, float]], warmup: int) -> dict:
-    """Parent side: the tracker row of track_batch's timings (at least one frame's)."""
+def time_taps(taps: int) -> Tuple[List[float], int]:
+    """Worker side, after the rounds: the seconds of each of `taps` taps on the target's centre of the clip's first
+    frames, and the most network calls one took."""
+    from cgtrack_deploy.point_box import choose_point_box
+
+    tracker, clip = _run["tracker"], _run["clip"]
+    seconds, calls = [], 0
+    for i in range(taps):
+        index = i % len(clip.gt)
+        x, y, w, h = clip.gt[index]
+        _, choice = choose_point_box(tracker, clip.frame(index), (x + w / 2, y + h / 2))
+        seconds.append(choice.seconds)
+        calls = max(calls, choice.network_calls)
+    return seconds, calls
+
+
+def tracker_figures(
+    times: Sequence[Tuple[float, float, float, float]], warmup: int, taps: Tuple[Sequence[float], int]
+) -> dict:
+    """Parent side: the tracker row of track_batch's timings (at least one frame's) and of time_taps'."""
     frame_s, network_s, pre_s, post_s = (list(column) for column in zip(*times))
     n, total = len(frame_s), sum(frame_s)
     return {
@@ -72,4 +94,5 @@ def tracker_figures(times: Sequence[Tuple[float, float, float, float]], warmup: 
         },
         # outside = everything in a frame but the network call (crop, normalise, decode, map back, checks)
         "outside_network_share": round(1.0 - sum(network_s) / total, 4),
+        "tap": {**summarize(taps[0]), "network_calls_max": taps[1]},
     }

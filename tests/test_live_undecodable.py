@@ -99,7 +99,7 @@ def test_a_point_on_an_undecodable_frame_starts_from_the_radius_box_and_the_run_
     live.init_point(x + w / 2, y + h / 2, max(w, h) / 2, by="mavlink")  # applied on frame 0, which is washed out
     records = list(live)
     (start,) = events(records, "track_start")
-    assert "NaN or infinite" in start["choice"]["error"] and start["choice"]["fallback"] == "the radius's box"
+    assert "NaN or infinite" in start["choice"]["error"] and start["choice"]["source"] == "radius"
     assert start["box"] == pytest.approx([x + w / 2 - max(w, h) / 2, y + h / 2 - max(w, h) / 2, max(w, h), max(w, h)])
     frames_after = [r for r in frame_records(records) if r["seq"] >= 5]
     assert frames_after and all(r["state"] == "tracking" for r in frames_after)

@@ -55,10 +55,23 @@ def test_point_becomes_the_target_box(red_tracker, red_clip, hint, offset):
     point = (x + w / 2 + offset[0] * w, y + h / 2 + offset[1] * h)
     box, choice = choose_point_box(red_tracker, frames[0], point, hint)
     assert iou(box, gt[0]) > 0.85, (box, gt[0], choice)
+    assert choice.source == "network"
     assert choice.network_calls <= CANDIDATES + REFINED
     assert red_tracker.box == pytest.approx(box)  # the tracker starts on the chosen box
     record = choice.to_record()
     assert record["network_calls"] == choice.network_calls and record["ms"] >= 0
+
+
+def test_no_network_response_keeps_the_contrast_square(red_tracker):
+    """A green target is nothing to the red-blob detector (scores 0 at every size): its boxes are noise, and the
+    box is the best contrast square around the tap instead."""
+    frame = np.full((240, 320, 3), 110, np.uint8) + np.random.default_rng(1).integers(0, 12, (240, 320, 3), np.uint8)
+    frame[100:140, 140:180] = (0, 200, 0)  # a 40 px green square centred on (160, 120), BGR
+    box, choice = choose_point_box(red_tracker, frame, (163.0, 118.0), 0.0)
+    assert choice.source == "contrast" and choice.score < red_tracker.lost_threshold
+    assert choice.to_record()["source"] == "contrast"
+    assert iou(box, (140, 100, 40, 40)) > 0.6, (box, choice)
+    assert red_tracker.box == pytest.approx(box)
 
 
 @pytest.mark.parametrize("point, hint", [((-5.0, 10.0), 0.0), ((10.0, 1e6), 0.0), ((10.0, 10.0), math.nan)])

@@ -15,7 +15,9 @@ Two steps, torch-free:
    own centre and size of what the template holds. The REFINED best of those are looked for once more from the
    network's own box, and the refined box with the highest score is the answer. A template cut inside the target
    or around much background scores low once re-cut on what the network found; the target's own box scores high.
-   This is also what re-centres a tap that missed the target's centre.
+   This is also what re-centres a tap that missed the target's centre. When even that score is under the
+   tracker's lost threshold, the network sees no object there at any size and its boxes are noise: the answer is
+   then the best contrast square.
 """
 
 from __future__ import annotations
@@ -46,11 +48,13 @@ MIN_SEPARATION = 2.0  # side ratio below which two contrast candidates count as 
 @dataclass(frozen=True)
 class PointChoice:
     """How a point became a box: the contrast candidates the network looked at (side, contrast), the network's
-    score of the chosen box, the network calls made and the seconds the choice took."""
+    score of its best box, where the chosen box came from ("network", or "contrast" when that score is under
+    the lost threshold), the network calls made and the seconds the choice took."""
 
     box: Box
     candidates: Tuple[Tuple[float, float], ...]
     score: float
+    source: str
     network_calls: int
     seconds: float
 
@@ -58,6 +62,7 @@ class PointChoice:
         return {
             "candidates": [[round(side, 1), round(contrast, 3)] for side, contrast in self.candidates],
             "score": round(self.score, 4),
+            "source": self.source,
             "network_calls": self.network_calls,
             "ms": round(1e3 * self.seconds, 2),
         }
@@ -150,11 +155,15 @@ def choose_point_box(
         (tracker.look(frame, _square((cx, cy), side)) for side, _ in candidates), key=lambda found: -found[1]
     )
     box, score = max((tracker.look(frame, found) for found, _ in first[:REFINED]), key=lambda found: found[1])
+    source = "network"
+    if score < tracker.lost_threshold:
+        box, source = _square((cx, cy), candidates[0][0]), "contrast"
     tracker.initialize(frame, box)
     choice = PointChoice(
         box=box,
         candidates=tuple(candidates),
         score=float(score),
+        source=source,
         network_calls=tracker.timings.network_calls - calls_before,
         seconds=time.perf_counter() - t0,
     )

@@ -213,7 +213,7 @@ class LiveTracker:
                     chose = choice.to_record()
                 except NetworkOutputError as e:  # this frame cannot size the target: the radius's box, as before
                     chosen = hint_box(cx, cy, radius, size, self.min_box_size)
-                    chose = {"error": str(e), "fallback": "the radius's box"}
+                    chose = {"error": str(e), "source": "radius"}
                 self.tracker.initialize(frame, chosen, adapt=True)
                 self.state, self._just_initialized = "tracking", True
                 yield event_record(

@@ -128,6 +128,7 @@ def run_clip(tracker: Tracker, clip: SidedClip, n_frames: int) -> Dict:
                     "chosen_iou": float(iou(np.array([chosen]), gt[:1])[0]),
                     "choice_ms": 1e3 * choice.seconds,
                     "choice_calls": choice.network_calls,
+                    "choice_source": choice.source,
                 }
             )
             assert tracker.timings.network_calls - calls >= choice.network_calls
@@ -186,6 +187,10 @@ def summarise(rows: List[Dict]) -> Dict:
     times = sorted(t["choice_ms"] for t, _ in taps)
     out["choice_ms"] = {"median": statistics.median(times), "p90": times[int(0.9 * (len(times) - 1))]}
     out["choice_calls"] = max(t["choice_calls"] for t, _ in taps)
+    out["contrast_boxes"] = {  # taps whose box is the contrast square: the network saw no object at any size
+        "all": sum(t.get("choice_source") == "contrast" for t, _ in taps),
+        "tracked": sum(t.get("choice_source") == "contrast" for t, _ in tracked),
+    }
     return out
 
 
@@ -235,7 +240,9 @@ def markdown(data: Dict) -> str:
     lines += [
         "",
         f"Choosing the box: {s['choice_calls']} network calls at most, median {s['choice_ms']['median']:.1f} ms, "
-        f"p90 {s['choice_ms']['p90']:.1f} ms per tap (contrast ranking and the network calls, 1 thread).",
+        f"p90 {s['choice_ms']['p90']:.1f} ms per tap (contrast ranking and the network calls, 1 thread). The box is "
+        f"the contrast square (every network score under the lost threshold) on {s['contrast_boxes']['all']} taps, "
+        f"{s['contrast_boxes']['tracked']} of them on the clips the exact box tracks.",
         f"Scale adaptation: the first {ADAPT_FRAMES} frames, template side within {ADAPT_BOUND[0]}x-{ADAPT_BOUND[1]}x "
         "the starting box's.",
         "",
@@ -256,7 +263,7 @@ def markdown(data: Dict) -> str:
 
 
 @click.command()
-@click.option("--model", required=True, type=click.Path(exists=True, dir_okay=False), help="trained CGTrack ONNX")
+@click.option("--model", type=click.Path(exists=True, dir_okay=False), help="trained CGTrack ONNX (or --rows-from)")
 @click.option("--styles", default=",".join(HELD_OUT_STYLES), show_default=True, help="comma-separated styles")
 @click.option("--output", default=str(RESULTS_DIR / "point_init"), show_default=True, help="path without suffix")
 @click.option(
@@ -264,8 +271,10 @@ def markdown(data: Dict) -> str:
     type=click.Path(exists=True, dir_okay=False),
     help="an earlier run's .json: summarise and write its rows again, without tracking",
 )
-def command(model: str, styles: str, output: str, rows_from: Optional[str]) -> None:
+def command(model: Optional[str], styles: str, output: str, rows_from: Optional[str]) -> None:
     """Measure the tap's box choice (benchmarks/results/point_init.md)."""
+    if bool(model) == bool(rows_from):
+        raise click.UsageError("give one of --model (measure) and --rows-from (write an earlier run's rows again)")
     if rows_from:
         data = json.loads(Path(rows_from).read_text())
         data["summary"] = summarise(data["rows"])

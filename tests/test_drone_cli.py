@@ -4,7 +4,6 @@ client on loopback start, follow and stop a track, and the JSON-lines log carrie
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 
@@ -14,8 +13,9 @@ import pytest
 pytestmark = pytest.mark.torch
 pytest.importorskip("onnx")
 
-os.environ.setdefault("MAVLINK20", "1")
-mavutil = pytest.importorskip("pymavlink.mavutil")
+from helpers.mavlink2 import import_mavutil
+
+mavutil = import_mavutil()
 
 from cgtrack_deploy.synthetic import make_clip
 from helpers.geometry import iou_xywh

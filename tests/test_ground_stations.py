@@ -26,11 +26,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil picks its wire protocol when first imported
-mavutil = pytest.importorskip("pymavlink.mavutil")
-if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported earlier in this process without MAVLINK20
-    os.environ["MAVLINK20"] = "1"
-    mavutil.set_dialect("common")
+from helpers.mavlink2 import import_mavutil
+
+mavutil = import_mavutil()
 
 from cgtrack_deploy.live.mavlink_camera import MAV_COMP_ID_CAMERA, open_mavlink_camera
 from helpers.geometry import iou_xywh

@@ -12,11 +12,9 @@ import time
 
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil picks its wire protocol when first imported
-mavutil = pytest.importorskip("pymavlink.mavutil")
-if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported earlier in this process without MAVLINK20
-    os.environ["MAVLINK20"] = "1"
-    mavutil.set_dialect("common")
+from helpers.mavlink2 import import_mavutil
+
+mavutil = import_mavutil()
 
 from cgtrack_deploy.errors import LinkError
 from cgtrack_deploy.live.mavlink_camera import open_mavlink_camera

@@ -19,14 +19,13 @@ import queue
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from helpers.mavlink2 import import_mavutil
+from helpers.mavlink2 import fly, import_mavutil
 
 mavutil = import_mavutil()
 
@@ -63,26 +62,7 @@ def live_run(red_onnx, tmp_path, station):
 
     frames, gt = make_clip(600, seed=31, size=(HEIGHT, WIDTH), target="red", speed=0.05, occlusion=False)
     live = LiveTracker(str(write_clip(tmp_path / "flight.avi", frames)), red_onnx, threads=1)
-    records, failure = [], []
-
-    def run(camera):
-        try:
-            station(camera, records, gt)
-        except BaseException as e:  # reported by the main thread
-            failure.append(e)
-        finally:
-            live.stop("test done")
-
-    with open_mavlink_camera("udpin:127.0.0.1:0", live) as camera:
-        thread = threading.Thread(target=run, args=(camera,), name="ground-station", daemon=True)
-        thread.start()
-        for record in live:
-            camera.on_record(record)
-            records.append(record)
-        thread.join(timeout=WAIT_S)
-    if failure:
-        raise failure[0]
-    assert not thread.is_alive(), "the ground station was still running when the clip ended"
+    records = fly(live, lambda camera, records: station(camera, records, gt), WAIT_S)
     return records, gt
 
 

@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from helpers.mavlink2 import import_mavutil
+from helpers.mavlink2 import fly, import_mavutil
 
 mavutil = import_mavutil()
 
@@ -344,10 +344,10 @@ def test_status_rectangles_follow_a_streamed_clip(red_onnx, tmp_path):
     frames, gt = make_clip(150, seed=5, size=(240, 320), target="red", occlusion=False)
     path = write_clip(tmp_path / "clip.avi", frames, 30.0)
     live = LiveTracker(str(path), red_onnx, threads=1)
-    records, got, failure = [], {}, []
+    got = {}
     width, height = 320, 240
 
-    def ground_station(camera):
+    def ground_station(camera, records):
         gcs = GroundStation(camera.link.local_address[1])
         try:
             assert gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 100) is not None
@@ -373,21 +373,10 @@ def test_status_rectangles_follow_a_streamed_clip(red_onnx, tmp_path):
             got["after_stop"] = gcs.wait(
                 "CAMERA_TRACKING_IMAGE_STATUS", lambda m: m.tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_IDLE
             )
-        except BaseException as e:  # reported by the main thread
-            failure.append(e)
         finally:
             gcs.close()
-            live.stop("test done")
 
-    with open_mavlink_camera("udpin:127.0.0.1:0", live) as camera:
-        station = threading.Thread(target=ground_station, args=(camera,))
-        station.start()
-        for record in live:
-            camera.on_record(record)
-            records.append(record)
-        station.join(timeout=WAIT_S)
-    if failure:
-        raise failure[0]
+    records = fly(live, ground_station, WAIT_S)
     assert got["after_stop"] is not None
     active = [r for r in records if r.get("state") in ("tracking", "lost")]
     assert active[0]["seq"] > got["seq"]  # the track starts on the next frame the loop takes

@@ -9,7 +9,7 @@ Two steps, torch-free:
    ring out to RING_FACTOR x its side) its colours are (one minus the Bhattacharyya coefficient of two coarse
    colour histograms). A box inside the target or one holding much background looks like its ring; the target's
    own box does not. A hint (the radius's box side, 0 for none) tips near ties towards its size, no more:
-   ground stations send a fixed radius whatever the target (QGroundControl: 0.05).
+   ground stations send a fixed radius whatever the target (QGroundControl: 20 screen pixels).
 2. The network, CANDIDATES + REFINED calls: each of the best contrast boxes of clearly different sizes becomes a
    template and the network looks for it in the same frame, centred on that box; the decoded box is the network's
    own centre and size of what the template holds. The REFINED best of those are looked for once more from the
